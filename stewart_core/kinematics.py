@@ -420,6 +420,9 @@ def _newton_chunk(
     failed = ~(np.isfinite(targets).all(axis=0) & np.isfinite(poses).all(axis=0))
     failed |= ~(targets > 0).all(axis=0)
     done = np.zeros(count, dtype=bool)
+    final_f = np.zeros((6, count))
+    final_jac = np.zeros((6, 6, count))
+    settled = np.zeros(count, dtype=bool)
     active = np.nonzero(~failed)[0]
     # A = ∂f/∂a depends on a only, so items that start from one pose share the first Jacobian:
     # factor it once (a cold start from home is the common case).
@@ -436,39 +439,115 @@ def _newton_chunk(
         )
         if first:
             f = _residual(geometry, a, targets[:, active])
-        small_f = np.abs(f).sum(axis=0) < tol_f
-        done[active[small_f]] = True
+        small_f = (np.abs(f).sum(axis=0) < tol_f) | settled[active]
+        if small_f.any():
+            finished_now = active[small_f]
+            done[finished_now] = True
+            final_f[:, finished_now] = f[:, small_f]
+            final_jac[:, :, finished_now] = jac[:, :, :1] if first else jac[:, :, small_f]
         stepping = ~small_f & (iterations[active] < max_iterations)
         active, a, f = active[stepping], a[:, stepping], f[:, stepping]
         if active.size == 0:
             break
         if first:
             delta, solvable = _lu_solve(np.moveaxis(jac, 2, 0), -f.T, shared=True)
+            delta = delta.T
         else:
-            jac = jac[:, :, stepping]
-            delta, solvable = _lu_solve(np.moveaxis(jac, 2, 0), -f.T)
-        finite = np.isfinite(delta).all(axis=1) & solvable
-        a += np.where(finite, delta.T, 0.0)
+            delta, _, solvable = block_lu_solve(jac[:, :, stepping], -f)
+        finite = np.isfinite(delta).all(axis=0) & solvable
+        a += np.where(finite, delta, 0.0)
         poses[:, active] = a
         iterations[active] += 1
-        finished = finite & (np.abs(delta).sum(axis=1) < tol_a)
-        done[active[finished]] = True
+        # A step below tol_a ends the item; one more pass evaluates f and A at its final pose.
+        settled[active] = finite & (np.abs(delta).sum(axis=0) < tol_a)
         failed[active[~finite]] = True
-        active = active[finite & ~finished]
-    # Items still active hit the iteration cap: not converged. Verify the rest by IK (eq 16).
+        active = active[finite]
     result = np.ascontiguousarray(poses.T)
+    # Final guard: IK in the vector form of eq 5–10 at the solution, |q_i| against l_i.
     residual = np.full(count, np.inf)
-    checkable = np.isfinite(result).all(axis=1) & np.isfinite(lengths).all(axis=1)
-    if checkable.any():
-        lk = inverse_kinematics(geometry, result[checkable])
-        residual[checkable] = np.abs(lk - lengths[checkable]).max(axis=1)
-    converged = done & ~failed & (residual <= options.verify_tol)
+    solved = done & ~failed
+    reached = np.sqrt(np.maximum(final_f[:, solved] + targets[:, solved] ** 2, 0.0))
+    residual[solved] = np.abs(reached - targets[:, solved]).max(axis=0)
+    converged = solved & (residual <= options.verify_tol)
     if converged.any():
-        solved = np.nonzero(converged)[0]
-        _, jac = fk_residual_and_jacobian(geometry, poses[:, solved], targets[:, solved])
-        ratio = hadamard_ratio(np.moveaxis(jac, 2, 0))
-        converged[solved] = ratio >= options.min_hadamard_ratio
+        index = np.nonzero(converged)[0]
+        _, det, _ = block_lu_solve(final_jac[:, :, index], np.zeros((6, index.size)))
+        norms = np.sqrt((final_jac[:, :, index] ** 2).sum(axis=0)).prod(axis=0)
+        ratio = np.divide(np.abs(det), norms, out=np.zeros(index.size), where=norms > 0)
+        converged[index] = ratio >= options.min_hadamard_ratio
+    unchecked = ~solved & np.isfinite(result).all(axis=1) & np.isfinite(lengths).all(axis=1)
+    if unchecked.any():
+        lk = inverse_kinematics(geometry, result[unchecked])
+        residual[unchecked] = np.abs(lk - lengths[unchecked]).max(axis=1)
     return result, converged, iterations, residual
+
+
+def _adjugate3(m: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Adjugate (3, 3, M) and determinant (M,) of a batch of 3×3 matrices (3, 3, M)."""
+    adj = np.empty_like(m)
+    adj[0, 0] = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    adj[0, 1] = m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]
+    adj[0, 2] = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
+    adj[1, 0] = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
+    adj[1, 1] = m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]
+    adj[1, 2] = m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]
+    adj[2, 0] = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    adj[2, 1] = m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]
+    adj[2, 2] = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    det: FloatArray = m[0, 0] * adj[0, 0] + m[0, 1] * adj[1, 0] + m[0, 2] * adj[2, 0]
+    return adj, det
+
+
+def _matmul3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """(3, k, M) @ (k, n, M) → (3, n, M), batch-last."""
+    product: FloatArray = a[:, 0, None] * b[None, 0]
+    for k in range(1, a.shape[1]):
+        product += a[:, k, None] * b[None, k]
+    return product
+
+
+def _matvec3(a: FloatArray, v: FloatArray) -> FloatArray:
+    """(3, 3, M) @ (3, M) → (3, M), batch-last."""
+    product: FloatArray = a[:, 0] * v[0] + a[:, 1] * v[1] + a[:, 2] * v[2]
+    return product
+
+
+def block_lu_solve(jac: FloatArray, rhs: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Solve A·x = b per item by block LU decomposition with 3×3 blocks, batch-last.
+
+    With A = [[P, Q], [R, T]]: A = [[I, 0], [R·P⁻¹, I]] · [[P, Q], [0, S]], S = T − R·P⁻¹·Q,
+    so x₂ = S⁻¹(b₂ − R·P⁻¹·b₁), x₁ = P⁻¹(b₁ − Q·x₂) and det A = det P · det S. The 3×3 inverses
+    are closed-form over the whole batch. Items whose leading block P is poorly conditioned
+    (where block elimination without pivoting loses accuracy) are solved by LAPACK's pivoted LU.
+
+    Args:
+        jac: (6, 6, M). rhs: (6, M).
+    Returns:
+        x (6, M), det A (M,), and a flag (M,) that is False where A is singular.
+    """
+    p, q = jac[:3, :3], jac[:3, 3:]
+    r, t = jac[3:, :3], jac[3:, 3:]
+    adj_p, det_p = _adjugate3(p)
+    row_norms = np.sqrt((p[:, 0] ** 2 + p[:, 1] ** 2 + p[:, 2] ** 2).prod(axis=0))
+    well = np.abs(det_p) > 1e-6 * row_norms
+    inv_p = adj_p / np.where(well, det_p, 1.0)
+    pq = _matmul3(inv_p, q)
+    schur = t - _matmul3(r, pq)
+    adj_s, det_s = _adjugate3(schur)
+    inv_s = adj_s / np.where(det_s == 0.0, 1.0, det_s)
+    y1 = _matvec3(inv_p, rhs[:3])
+    x2 = _matvec3(inv_s, rhs[3:] - _matvec3(r, y1))
+    x1 = y1 - _matvec3(pq, x2)
+    x = np.concatenate([x1, x2])
+    det = det_p * det_s
+    ok = well & (det_s != 0.0)
+    poor = np.nonzero(~well)[0]
+    if poor.size:
+        solved, solvable = _lu_solve(np.moveaxis(jac[:, :, poor], 2, 0), rhs[:, poor].T)
+        x[:, poor] = solved.T
+        ok[poor] = solvable
+        det[poor] = np.linalg.det(np.moveaxis(jac[:, :, poor], 2, 0))
+    return x, det, ok
 
 
 def _newton_single(
