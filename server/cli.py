@@ -131,6 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     config.add_argument("--check", metavar="FILE.toml")
     config.set_defaults(func=cmd_config)
 
+    from .serve import register_serve_command
+
+    register_serve_command(sub)
     for register in _EXTRA_COMMANDS:
         register(sub)
     return parser

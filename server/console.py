@@ -38,6 +38,8 @@ from .store import PlanRecord, RunRecord, Store
 log = logging.getLogger("stewart.console")
 
 STATES = ("disconnected", "unhomed", "idle", "executing", "stopping", "fault", "estopped")
+#: What the worker may say: the console's states, and ``homing`` (shown as ``executing``).
+WORKER_STATES = (*STATES, "homing")
 #: Worker outcomes (``done`` events) and the run state each one leaves.
 OUTCOMES = {
     "completed": "completed",
@@ -112,6 +114,7 @@ class ConsoleRules:
     estopped: bool = False
     run_id: int | None = None
     homing: bool = False
+    homing_seen: bool = False
     stopping: bool = False
 
     @property
@@ -123,6 +126,8 @@ class ConsoleRules:
             return "estopped"
         if self.run_id is not None or self.homing:
             return "stopping" if self.stopping or self.worker_state == "stopping" else "executing"
+        if self.worker_state == "homing":
+            return "executing"
         if self.worker_state in ("executing", "stopping", "fault", "estopped", "disconnected"):
             return self.worker_state
         return "idle" if self.homed else "unhomed"
@@ -149,7 +154,7 @@ class ConsoleRules:
             raise Conflict(f"run {self.run_id} is active; wait for it or POST /api/stop")
         if self.homing:
             raise Conflict("homing is in progress; wait for it or POST /api/stop")
-        if self.worker_state in ("executing", "stopping"):
+        if self.worker_state in ("executing", "stopping", "homing"):
             raise Conflict(f"the worker reports '{self.worker_state}'; wait until it is idle")
 
     def _refuse_disconnected(self) -> None:
@@ -192,8 +197,13 @@ class ConsoleRules:
     def begin_homing(self) -> None:
         self.check_home()
         self.homing = True
+        self.homing_seen = False
         self.homed = False
         self.stopping = False
+
+    def end_homing(self) -> None:
+        self.homing = False
+        self.homing_seen = False
 
     def request_stop(self) -> None:
         if self.run_id is not None or self.homing:
@@ -201,17 +211,21 @@ class ConsoleRules:
 
     def request_estop(self) -> None:
         self.estopped = True
-        self.homing = False
+        self.end_homing()
 
     def on_worker_state(self, state: str, homed: bool) -> None:
-        if state not in STATES:
+        if state not in WORKER_STATES:
             raise ValueError(f"unknown worker state {state!r}")
         self.worker_state = state
         self.homed = homed
-        if self.homing and homed and state == "idle":
-            self.homing = False
+        if self.homing:
+            if state == "homing":
+                self.homing_seen = True
+            elif (homed and state == "idle") or self.homing_seen:
+                # Done, or over without success (a fault arrives on its own).
+                self.end_homing()
         if self.stopping and self.run_id is None and state not in ("executing", "stopping"):
-            self.homing = False
+            self.end_homing()
             self.stopping = False
 
     def on_fault(self, fault: Fault) -> None:
@@ -220,7 +234,7 @@ class ConsoleRules:
             self.fault = fault
         if fault.position_uncertain:
             self.homed = False
-        self.homing = False
+        self.end_homing()
 
     def on_worker_died(self, fault: Fault) -> None:
         self.on_fault(fault)
@@ -274,16 +288,12 @@ class Planning(Protocol):
 
     def plan(self, request: dict[str, Any], config: ConsoleConfig) -> PlannedRequest: ...
 
-    def approach(
-        self, config: ConsoleConfig, from_lengths: tuple[float, ...], plan: Plan
-    ) -> Plan | None: ...
-
     def run_errors(
         self,
-        request: dict[str, Any],
+        record: PlanRecord,
         config: ConsoleConfig,
         t: np.ndarray,
-        gripper: np.ndarray,
+        lengths: np.ndarray,
     ) -> dict[str, Any] | None: ...
 
 
@@ -402,39 +412,29 @@ def pose_dict(pose: Any) -> dict[str, float]:
 
 @dataclass
 class ActiveRun:
-    """The run being executed: its phases (an optional approach to the start, then the plan)."""
+    """The run being executed. ``t`` is plan time, as the worker reports it.
+
+    The worker first brings the legs to the plan's start (an approach it plans itself), then
+    streams the plan: progress stays at 0 during the approach.
+    """
 
     run_id: int
     plan_id: int
     duration_s: float
-    approach_s: float
-    phases: list[tuple[str, Plan]]
-    phase: int = 0
     t: float = 0.0
-    finished: bool = False
-
-    @property
-    def phase_name(self) -> str:
-        return self.phases[self.phase][0]
-
-    @property
-    def offset(self) -> float:
-        """Run time = phase time + offset: the approach runs before the plan's t = 0."""
-        return -self.approach_s if self.phase_name == "approach" else 0.0
 
     @property
     def progress(self) -> float:
-        total = self.approach_s + self.duration_s
-        return 0.0 if total <= 0 else min(max((self.approach_s + self.t) / total, 0.0), 1.0)
+        if self.duration_s <= 0:
+            return 0.0
+        return min(max(self.t / self.duration_s, 0.0), 1.0)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "id": self.run_id,
             "plan_id": self.plan_id,
-            "phase": self.phase_name,
             "t": self.t,
             "duration_s": self.duration_s,
-            "approach_s": self.approach_s,
             "progress": self.progress,
         }
 
@@ -488,7 +488,8 @@ class Console:
         for run_id in self.interrupted_runs:
             self.store.log("fault", f"run {run_id} interrupted by a console restart", run_id=run_id)
         if self.backend is not None:
-            self._start_worker()
+            # Started by the event thread: the HTTP side answers while the line comes up.
+            self._restart_at = time.monotonic()
         self._thread = threading.Thread(target=self._event_loop, name="console-events", daemon=True)
         self._thread.start()
 
@@ -523,6 +524,7 @@ class Console:
         except Exception as exc:
             self._worker = None
             delay = RESTART_BACKOFF_S[min(self._worker_restarts, len(RESTART_BACKOFF_S) - 1)]
+            self._worker_restarts += 1
             self._restart_at = time.monotonic() + max(delay, 0.5)
             fault = Fault("worker_start_failed", f"the serial worker did not start: {exc}")
             with self._lock:
@@ -565,6 +567,7 @@ class Console:
                     "state": rules.worker_state,
                 },
                 "estop_latency_ms": self._estop_latency_ms,
+                "line": None if self.backend is None else self.backend.describe(),
                 "unit": self.config.geometry.unit,
             }
 
@@ -633,40 +636,22 @@ class Console:
         return worker
 
     def execute(self, plan_id: int) -> RunRecord:
-        """Start a run of a stored plan (approaching its start first when needed)."""
+        """Start a run of a stored plan (the worker approaches the plan's start first)."""
         record = self.get_plan(plan_id)
         with self._lock:
             # Checked before the (possibly slow) re-plan, and again below under the lock.
             self.rules.check_execute()
         plan = self.plan_object(record)
-        if record.config_hash != config_hash(self.config):
-            raise Conflict(f"plan {plan_id} was made for another configuration; plan it again")
         with self._lock:
             self.rules.check_execute()
             worker = self._require_worker()
-            lengths = self._lengths
-            if lengths is None:
-                raise Conflict("the leg lengths are not known yet; wait for the worker's state")
-            approach = self.planning.approach(self.config, tuple(lengths), plan)
-            phases: list[tuple[str, Plan]] = [] if approach is None else [("approach", approach)]
-            phases.append(("plan", plan))
-            approach_s = 0.0 if approach is None else approach.duration
             run = self.store.add_run(
-                plan_id=plan_id,
-                duration_s=plan.duration,
-                approach_s=approach_s,
-                expected_steps=list(plan.final_steps),
+                plan_id=plan_id, duration_s=plan.duration, expected_steps=list(plan.final_steps)
             )
             self.rules.begin_run(run.id)
-            self._run = ActiveRun(run.id, plan_id, plan.duration, approach_s, phases)
-            self._run.t = -approach_s
-            worker.send({"op": "execute", "run_id": run.id, "plan": phases[0][1]})
-            self.store.log(
-                "action",
-                f"execute plan {plan_id} as run {run.id}"
-                + (f" (approach {approach_s:.2f} s first)" if approach else ""),
-                run_id=run.id,
-            )
+            self._run = ActiveRun(run.id, plan_id, plan.duration)
+            worker.send({"op": "execute", "run_id": run.id, "plan": plan})
+            self.store.log("action", f"execute plan {plan_id} as run {run.id}", run_id=run.id)
             self._publish_state()
             self.hub.publish({"type": "run", "run": self.run_dict(run)})
         return run
@@ -725,8 +710,10 @@ class Console:
             self.rules.reset()
             worker = self._worker
             if worker is not None and worker.alive:
-                if self.rules.worker_state in ("disconnected", "fault", "estopped"):
+                if self.rules.worker_state == "disconnected":
                     worker.send({"op": "connect"})
+                elif self.rules.worker_state in ("fault", "estopped"):
+                    worker.send({"op": "reset"})
                 worker.send({"op": "query"})
             self.store.log("action", "reset")
             self._publish_state()
@@ -784,7 +771,6 @@ class Console:
             "created_at": run.created_at,
             "ended_at": run.ended_at,
             "duration_s": run.duration_s,
-            "approach_s": run.approach_s,
             "t": progress_t,
             "progress": progress,
             "fault": run.fault,
@@ -843,18 +829,15 @@ class Console:
                 self._publish_run(run_id)
 
     def _run_errors(self, run_id: int, plan_id: int) -> dict[str, Any] | None:
-        record = self.store.get_plan(plan_id, detail=False)
+        record = self.store.get_plan(plan_id)
         if record is None:
             return None
         samples = self.store.samples(run_id)
-        main = samples.t >= 0.0
-        if not main.any():
+        if len(samples) == 0:
             return None
         try:
-            return self.planning.run_errors(
-                record.request, self.config, samples.t[main], samples.gripper[main]
-            )
-        except Exception as exc:
+            return self.planning.run_errors(record, self.config, samples.t, samples.lengths)
+        except Exception as exc:  # a run's record must be written regardless
             log.error("tracking errors of run %d: %s", run_id, exc)
             return None
 
@@ -930,6 +913,8 @@ class Console:
             "fault": self._on_fault,
             "done": self._on_done,
             "estop_sent": self._on_estop_sent,
+            "stop_sent": self._on_stop_sent,
+            "error": self._on_error,
             "log": self._on_log,
         }.get(str(kind))
         if handler is None:
@@ -967,7 +952,7 @@ class Console:
             self._pose = self._forward(lengths)
             if run is None or run.run_id != run_id:
                 return
-            t = float(event["t"]) + run.offset
+            t = float(event["t"])
             run.t = max(run.t, t)
             pose = self._pose
             gripper = None
@@ -990,7 +975,7 @@ class Console:
             run = self._run
             if run is None or run.run_id != int(event["run_id"]):
                 return
-            run.t = max(run.t, float(event["t"]) + run.offset)
+            run.t = max(run.t, float(event["t"]))
 
     def _publish_progress(self) -> None:
         with self._lock:
@@ -1037,23 +1022,20 @@ class Console:
             run = self._run
             if run is None or run.run_id != run_id:
                 # Already ended (estop, fault): keep what the worker measured at the end.
-                self.store.update_run(run_id, final_steps=final, expected_steps=expected)
+                if final is not None or expected is not None:
+                    self.store.update_run(run_id, final_steps=final, expected_steps=expected)
                 return
-            if outcome == "completed" and run.phase + 1 < len(run.phases):
-                worker = self._worker
-                run.phase += 1
-                run.t = 0.0
-                self.store.log("action", f"run {run_id}: at the start, plan begins", run_id=run_id)
-                if worker is not None:
-                    worker.send(
-                        {"op": "execute", "run_id": run_id, "plan": run.phases[run.phase][1]}
-                    )
-                return
+            fault = None
+            if outcome not in OUTCOMES:
+                # The worker refused the plan: the run failed, the machine did not.
+                message = str(event.get("message") or f"the worker answered '{outcome}'")
+                fault = Fault(outcome, message, position_uncertain=False, run_id=run_id)
+                self.store.log("fault", f"run {run_id} {outcome}: {message}", run_id=run_id)
             self._finish_run(
                 OUTCOMES.get(outcome, "fault"),
-                fault=None,
+                fault=fault,
                 final_steps=final,
-                expected_steps=expected if run.phase_name == "plan" else None,
+                expected_steps=expected,
             )
             self._publish_state()
 
@@ -1063,6 +1045,18 @@ class Console:
             self._estop_latency_ms = None if latency is None else float(latency)
         self.store.log("action", "K on the line", data={"latency_ms": latency})
         self.hub.publish({"type": "estop", "latency_ms": latency})
+
+    def _on_stop_sent(self, event: dict[str, Any]) -> None:
+        self.store.log("action", "S on the line", data={"latency_ms": event.get("latency_ms")})
+
+    def _on_error(self, event: dict[str, Any]) -> None:
+        """The worker refused a command (it says why); homing cannot be waited for then."""
+        message = str(event.get("message", ""))
+        with self._lock:
+            self.rules.end_homing()
+            self.store.log("error", message)
+            self.hub.publish({"type": "error", "message": message})
+            self._publish_state()
 
     def _on_log(self, event: dict[str, Any]) -> None:
         run = self._run

@@ -51,7 +51,6 @@ CREATE TABLE IF NOT EXISTS runs (
     created_at REAL NOT NULL,
     ended_at REAL,
     duration_s REAL NOT NULL,
-    approach_s REAL NOT NULL DEFAULT 0,
     progress_t REAL NOT NULL DEFAULT 0,
     fault TEXT,
     errors TEXT,
@@ -95,7 +94,7 @@ class PlanRecord:
 
 @dataclass(frozen=True)
 class RunRecord:
-    """A stored run. ``progress_t`` is plan time (negative while approaching the start)."""
+    """A stored run. ``progress_t`` is plan time (s since the worker began sending the plan)."""
 
     id: int
     plan_id: int
@@ -103,7 +102,6 @@ class RunRecord:
     created_at: float
     ended_at: float | None
     duration_s: float
-    approach_s: float
     progress_t: float
     fault: dict[str, Any] | None
     errors: dict[str, Any] | None
@@ -113,13 +111,12 @@ class RunRecord:
 
     @property
     def progress(self) -> float:
-        """Fraction of the whole run (approach + plan) done, 0…1."""
+        """Fraction of the plan done, 0…1."""
         if self.state == "completed":
             return 1.0
-        total = self.approach_s + self.duration_s
-        if total <= 0:
+        if self.duration_s <= 0:
             return 0.0
-        return min(max((self.approach_s + self.progress_t) / total, 0.0), 1.0)
+        return min(max(self.progress_t / self.duration_s, 0.0), 1.0)
 
 
 @dataclass(frozen=True)
@@ -281,19 +278,16 @@ class Store:
         *,
         plan_id: int,
         duration_s: float,
-        approach_s: float,
         expected_steps: Sequence[int] | None,
     ) -> RunRecord:
         with self._lock:
             cursor = self._db.execute(
-                "INSERT INTO runs(plan_id, state, created_at, duration_s, approach_s, "
-                "progress_t, expected_steps) VALUES(?, 'running', ?, ?, ?, ?, ?)",
+                "INSERT INTO runs(plan_id, state, created_at, duration_s, progress_t, "
+                "expected_steps) VALUES(?, 'running', ?, ?, 0, ?)",
                 (
                     plan_id,
                     time.time(),
                     duration_s,
-                    approach_s,
-                    -approach_s,
                     _dumps(None if expected_steps is None else list(expected_steps)),
                 ),
             )
@@ -443,7 +437,7 @@ class Store:
 
 
 _RUN_SELECT = (
-    "SELECT r.id, r.plan_id, r.state, r.created_at, r.ended_at, r.duration_s, r.approach_s, "
+    "SELECT r.id, r.plan_id, r.state, r.created_at, r.ended_at, r.duration_s, "
     "r.progress_t, r.fault, r.errors, r.final_steps, r.expected_steps, "
     "(SELECT COUNT(*) FROM samples s WHERE s.run_id = r.id) FROM runs r"
 )
@@ -470,13 +464,12 @@ def _run_record(row: Sequence[Any]) -> RunRecord:
         created_at=float(row[3]),
         ended_at=row[4],
         duration_s=float(row[5]),
-        approach_s=float(row[6]),
-        progress_t=float(row[7]),
-        fault=_loads(row[8]),
-        errors=_loads(row[9]),
-        final_steps=_loads(row[10]),
-        expected_steps=_loads(row[11]),
-        sample_count=int(row[12]),
+        progress_t=float(row[6]),
+        fault=_loads(row[7]),
+        errors=_loads(row[8]),
+        final_steps=_loads(row[9]),
+        expected_steps=_loads(row[10]),
+        sample_count=int(row[11]),
     )
 
 

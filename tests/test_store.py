@@ -55,9 +55,9 @@ def test_plan_round_trip_and_list_without_detail(store: Store) -> None:
 
 
 def test_run_samples_are_buffered_until_flush_and_read_back(store: Store) -> None:
-    run = store.add_run(plan_id=_plan(store), duration_s=10.0, approach_s=2.0, expected_steps=None)
+    run = store.add_run(plan_id=_plan(store), duration_s=10.0, expected_steps=None)
     assert run.state == "running"
-    assert run.progress_t == -2.0
+    assert run.progress_t == 0.0
     assert run.progress == 0.0
     store.add_sample(run.id, -1.0, [1, 2, 3, 4, 5, 6], [20.0] * 6, None)
     store.add_sample(run.id, 0.5, [7, 8, 9, 10, 11, 12], [21.0] * 6, [0.1, 0.2, 26.0])
@@ -75,9 +75,7 @@ def test_run_samples_are_buffered_until_flush_and_read_back(store: Store) -> Non
 
 
 def test_update_run_writes_json_and_refuses_unknown_columns(store: Store) -> None:
-    run = store.add_run(
-        plan_id=_plan(store), duration_s=4.0, approach_s=0.0, expected_steps=[1] * 6
-    )
+    run = store.add_run(plan_id=_plan(store), duration_s=4.0, expected_steps=[1] * 6)
     store.update_run(run.id, state="completed", errors={"path_avg": 1e-3}, final_steps=[1] * 6)
     again = store.get_run(run.id)
     assert again.state == "completed"
@@ -90,8 +88,8 @@ def test_update_run_writes_json_and_refuses_unknown_columns(store: Store) -> Non
 
 def test_mark_interrupted_only_touches_active_runs(store: Store) -> None:
     plan = _plan(store)
-    active = store.add_run(plan_id=plan, duration_s=1.0, approach_s=0.0, expected_steps=None)
-    done = store.add_run(plan_id=plan, duration_s=1.0, approach_s=0.0, expected_steps=None)
+    active = store.add_run(plan_id=plan, duration_s=1.0, expected_steps=None)
+    done = store.add_run(plan_id=plan, duration_s=1.0, expected_steps=None)
     store.update_run(done.id, state="completed")
     assert store.mark_interrupted() == [active.id]
     assert store.get_run(active.id).state == "interrupted"
@@ -142,7 +140,7 @@ def test_killed_writer_leaves_an_interrupted_run_with_its_samples(tmp_path: Path
         store = Store({str(path)!r})
         plan = store.add_plan(name=None, request={{}}, config_hash="h", planner="p",
                               summary={{}}, detail={{}})
-        run = store.add_run(plan_id=plan.id, duration_s=5.0, approach_s=0.0,
+        run = store.add_run(plan_id=plan.id, duration_s=5.0,
                             expected_steps=None)
         for k in range(50):
             store.add_sample(run.id, k * 0.1, [k] * 6, [20.0 + k * 1e-3] * 6, [0.0, 0.0, 26.0])

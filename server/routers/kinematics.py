@@ -1,0 +1,74 @@
+"""``POST /api/kinematics/inverse`` (eq 16) and ``/forward`` (Algorithm 1), batched."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter
+
+from stewart_core import check_limits, forward_kinematics, gripper_to_payload, inverse_kinematics
+
+from ..console import pose_dict
+from ..schemas import (
+    ErrorOut,
+    ForwardRequest,
+    ForwardResponse,
+    InverseRequest,
+    InverseResponse,
+    Pose,
+)
+from .deps import PROTECTED, ConsoleDep
+
+router = APIRouter(prefix="/api/kinematics", tags=["kinematics"], dependencies=PROTECTED)
+INVALID = {422: {"model": ErrorOut, "description": "invalid input"}}
+#: Violations listed in one answer; the flag says when there were more.
+MAX_VIOLATIONS = 1000
+
+
+def _radians(poses: list[Pose]) -> np.ndarray:
+    values = np.array(
+        [[p.x, p.y, p.z, p.roll_deg, p.pitch_deg, p.yaw_deg] for p in poses], dtype=float
+    )
+    values[:, 3:] = np.radians(values[:, 3:])
+    return values
+
+
+@router.post("/inverse", response_model=InverseResponse, responses=INVALID)
+def inverse(body: InverseRequest, console: ConsoleDep) -> dict[str, Any]:
+    """Leg lengths and limit violations (stroke, joint cone) of payload or gripper poses."""
+    geometry = console.config.geometry
+    poses = _radians(body.poses)
+    if body.frame == "gripper":
+        poses = gripper_to_payload(geometry, poses)
+    lengths = inverse_kinematics(geometry, poses)
+    report = check_limits(geometry, poses)
+    violations = report.violations(MAX_VIOLATIONS + 1)
+    return {
+        "lengths": lengths.tolist(),
+        "within_limits": report.within_limits.tolist(),
+        "violations": [
+            {**v.to_dict(), "message": v.describe(geometry.unit)}
+            for v in violations[:MAX_VIOLATIONS]
+        ],
+        "violations_truncated": len(violations) > MAX_VIOLATIONS,
+    }
+
+
+@router.post("/forward", response_model=ForwardResponse, responses=INVALID)
+def forward(body: ForwardRequest, console: ConsoleDep) -> dict[str, Any]:
+    """Payload poses of leg length sets by Newton–Raphson; unconverged items are null."""
+    geometry = console.config.geometry
+    initial = None if body.initial is None else _radians([body.initial])[0]
+    result = forward_kinematics(geometry, np.array(body.lengths, dtype=float), initial=initial)
+    converged = result.converged.tolist()
+    return {
+        "poses": [
+            pose_dict(pose) if ok else None
+            for pose, ok in zip(result.poses, converged, strict=True)
+        ],
+        "converged": converged,
+        "iterations": result.iterations.tolist(),
+        "residual": [r if math.isfinite(r) else None for r in result.residual.tolist()],
+    }
