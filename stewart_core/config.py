@@ -7,6 +7,7 @@ through a :class:`Section`, which checks its type, finiteness and bounds and rai
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -142,3 +143,47 @@ def format_table(name: str, fields: Mapping[str, Any]) -> str:
     lines = [f"[{name}]"]
     lines += [f"{key} = {format_toml_value(value)}" for key, value in fields.items()]
     return "\n".join(lines) + "\n"
+
+
+def dataclass_kwargs(
+    name: str, cls: type, data: Mapping[str, Any], ignore: Sequence[str] = ()
+) -> dict[str, Any]:
+    """Constructor arguments for the dataclass ``cls`` from a JSON object, checked field by field.
+
+    Fields absent from ``data`` keep the dataclass default (absent required fields are an
+    error); ``float``/``int``/``str`` fields are type-checked here (``None`` allowed where the
+    annotation allows it), lists become tuples; bounds are the dataclass's own business.
+    Unknown keys (other than ``ignore``) are refused, naming them.
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{name} must be an object, got {type(data).__name__}")
+    section = Section(name, {k: v for k, v in data.items() if k not in ignore})
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        if f.name not in section._values:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(f"{name}.{f.name} is required")
+            continue
+        kind = str(f.type)
+        value = section._raw(f.name, None)
+        if value is None and "None" in kind:
+            kwargs[f.name] = None
+        elif kind.startswith("float"):
+            kwargs[f.name] = section.getfloat(f.name, 0.0)
+        elif kind.startswith("int"):
+            kwargs[f.name] = section.getint(f.name, 0)
+        elif kind.startswith("str"):
+            kwargs[f.name] = section.getstr(f.name, "")
+        else:
+            kwargs[f.name] = _tuples(value)
+    section.check_unknown()
+    return kwargs
+
+
+def _tuples(value: Any) -> Any:
+    """Lists (of lists) as tuples, for frozen fields; anything else as is (checked later)."""
+    if isinstance(value, list | tuple):
+        return tuple(_tuples(v) for v in value)
+    return value

@@ -7,6 +7,8 @@ the operator what the line and the legs will go through.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -93,6 +95,11 @@ class Plan:
     moves: every leg's moves in start order. commands: the whole stream in send order.
     final_steps: per leg, the net displacement in whole steps (exactly the target).
     path: the JSON form of the gripper path it follows (see :mod:`stewart_core.paths`).
+    path_start: the plan time at which the path's t = 0 falls. Plan time 0 is when the worker
+    starts sending; the first set-up commands go out before the first G, and a unit acts on a G
+    when its delimiter arrives (``nbytes`` character times after ``due``), so the motion, and
+    the path, begin a little after 0. The desired gripper pose at plan time t is
+    ``path.sample(t - path_start)``.
     """
 
     planner: str
@@ -104,11 +111,33 @@ class Plan:
     commands: tuple[ScheduledCommand, ...]
     final_steps: tuple[int, ...]
     summary: PlanSummary
+    path_start: float = 0.0
     _legs: tuple[tuple[IndexerMove, ...], ...] = field(init=False, repr=False, compare=False)
+    _tracks: tuple[LegTrack, ...] | None = field(
+        init=False, repr=False, compare=False, default=None
+    )
 
     def __post_init__(self) -> None:
         legs = tuple(tuple(m for m in self.moves if m.leg == leg) for leg in range(1, 7))
         object.__setattr__(self, "_legs", legs)
+
+    @property
+    def tracks(self) -> tuple[LegTrack, ...]:
+        """The six legs' motion tables (built once, on first use)."""
+        if self._tracks is None:
+            spr = self.indexer.steps_per_rev
+            tracks = tuple(LegTrack.from_moves(m, spr) for m in self._legs)
+            object.__setattr__(self, "_tracks", tracks)
+            return tracks
+        return self._tracks
+
+    def with_tracks(self, tracks: tuple[LegTrack, ...]) -> Plan:
+        """This plan with its motion tables already built (a planner that made them for the
+        summary hands them over instead of rebuilding them). Returns ``self``."""
+        if len(tracks) != 6:
+            raise ValueError("a plan has six leg tracks")
+        object.__setattr__(self, "_tracks", tracks)
+        return self
 
     @property
     def duration(self) -> float:
@@ -117,13 +146,17 @@ class Plan:
     def leg_moves(self, leg: int) -> tuple[IndexerMove, ...]:
         return self._legs[leg - 1]
 
+    def leg_track(self, leg: int) -> LegTrack:
+        """Leg ``leg``'s motion as a table of constant-acceleration pieces."""
+        return self.tracks[leg - 1]
+
     def leg_steps(self, t: ArrayLike) -> FloatArray:
         """Exact (continuous) displacement in steps from the start, per leg: (N, 6)."""
         times = np.atleast_1d(np.asarray(t, dtype=float))
         out = np.zeros((times.size, 6))
-        spr = self.indexer.steps_per_rev
+        tracks = self.tracks
         for leg in range(6):
-            out[:, leg] = _replay(self._legs[leg], times, spr)[0]
+            out[:, leg] = tracks[leg].evaluate(times)[0]
         return out
 
     def leg_lengths(self, t: ArrayLike) -> FloatArray:
@@ -137,9 +170,100 @@ class Plan:
         times = np.atleast_1d(np.asarray(t, dtype=float))
         out = np.zeros((times.size, 6))
         spr = self.indexer.steps_per_rev
+        tracks = self.tracks
         for leg in range(6):
-            out[:, leg] = _replay(self._legs[leg], times, spr)[1]
+            out[:, leg] = tracks[leg].evaluate(times)[1] / spr
         return out
+
+
+@dataclass(frozen=True)
+class LegTrack:
+    """One leg's motion as constant-acceleration pieces (SPEC §6), in steps and seconds.
+
+    Piece k runs from ``start[k]`` with position ``position[k]`` (steps from the plan's start),
+    velocity ``velocity[k]`` (steps/s) and acceleration ``accel[k]`` (steps/s²) until the next
+    piece starts; before the first piece the leg is at rest at 0. An MN move is three pieces
+    (accelerate, cruise, decelerate: :class:`~stewart_core.motion.PresetProfile`) and a rest
+    piece at exactly its distance; an MC move is a ramp and a hold
+    (:class:`~stewart_core.motion.RampProfile`), the hold cut short by the next move.
+    """
+
+    start: FloatArray
+    position: FloatArray
+    velocity: FloatArray
+    accel: FloatArray
+
+    @classmethod
+    def from_moves(cls, moves: Sequence[IndexerMove], steps_per_rev: int) -> LegTrack:
+        """The pieces of one leg's moves, in start order (see :func:`_replay` for the rules)."""
+        rows: list[tuple[float, float, float, float]] = []
+        base = 0.0
+        speed = 0.0
+        spr = float(steps_per_rev)
+        for index, move in enumerate(moves):
+            end = moves[index + 1].start if index + 1 < len(moves) else math.inf
+            if move.mode == "MN":
+                steps = move.steps or 0
+                preset = PresetProfile(steps / spr, move.accel, move.velocity)
+                if end < move.start + preset.duration - 1e-12:
+                    raise ValueError(
+                        f"leg {move.leg}: move at t = {move.start:.4f} s is cut off by the next one"
+                    )
+                sign = math.copysign(1.0, steps)
+                a, vp = move.accel * spr, preset.peak_velocity * spr
+                ta, tc = preset.accel_time, preset.cruise_time
+                s0 = move.start
+                rows.append((s0, base, 0.0, sign * a))
+                if vp > 0.0:
+                    rows.append((s0 + ta, base + sign * 0.5 * a * ta * ta, sign * vp, 0.0))
+                    rows.append(
+                        (
+                            s0 + ta + tc,
+                            base + sign * (0.5 * a * ta * ta + vp * tc),
+                            sign * vp,
+                            -sign * a,
+                        )
+                    )
+                base += steps
+                rows.append((s0 + preset.duration, base, 0.0, 0.0))
+                speed = 0.0
+            else:
+                target = move.direction * move.velocity * spr
+                ramp = RampProfile(speed / spr, target / spr, move.accel)
+                tau = ramp.ramp_time
+                a = math.copysign(move.accel * spr, target - speed) if tau > 0 else 0.0
+                rows.append((move.start, base, speed, a))
+                span = end - move.start
+                if tau < span:
+                    held = base + speed * tau + 0.5 * a * tau * tau
+                    rows.append((move.start + tau, held, target, 0.0))
+                    if math.isfinite(end):
+                        base = held + target * (span - tau)
+                    speed = target
+                else:
+                    base += speed * span + 0.5 * a * span * span
+                    speed += a * span
+        if not rows:
+            rows.append((0.0, 0.0, 0.0, 0.0))
+        table = np.array(rows, dtype=float)
+        return cls(table[:, 0].copy(), table[:, 1].copy(), table[:, 2].copy(), table[:, 3].copy())
+
+    def evaluate(self, t: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Position (steps) and velocity (steps/s) at times t."""
+        times = np.asarray(t, dtype=float)
+        k = np.searchsorted(self.start, times, side="right") - 1
+        before = k < 0
+        k = np.maximum(k, 0)
+        dt = np.where(before, 0.0, times - self.start[k])
+        v0, a = self.velocity[k], self.accel[k]
+        position = np.where(before, 0.0, self.position[k] + dt * (v0 + 0.5 * a * dt))
+        velocity = np.where(before, 0.0, v0 + a * dt)
+        return position, velocity
+
+    @property
+    def final_position(self) -> float:
+        """Steps at the end (the last piece must be at rest for this to be the end)."""
+        return float(self.position[-1])
 
 
 def _replay(
@@ -149,34 +273,7 @@ def _replay(
 
     MN moves start from rest and run their trapezoid; an MC move ramps from the speed the leg
     has at its start to its own signed velocity. Within a move, later moves take over at their
-    start time.
+    start time. Vectorised through :class:`LegTrack`.
     """
-    position = np.zeros_like(times)
-    velocity = np.zeros_like(times)
-    base_rev = 0.0
-    speed = 0.0
-    for index, move in enumerate(moves):
-        end = moves[index + 1].start if index + 1 < len(moves) else np.inf
-        if move.mode == "MN":
-            steps = move.steps or 0
-            preset = PresetProfile(steps / steps_per_rev, move.accel, move.velocity)
-            if end < move.start + preset.duration - 1e-12:
-                raise ValueError(
-                    f"leg {move.leg}: move at t = {move.start:.4f} s is cut off by the next one"
-                )
-            mask = times >= move.start
-            local = times[mask] - move.start
-            position[mask] = (base_rev + preset.position(local)) * steps_per_rev
-            velocity[mask] = preset.velocity_at(local)
-            base_rev += steps / steps_per_rev
-            speed = 0.0
-        else:
-            ramp = RampProfile(speed, move.direction * move.velocity, move.accel)
-            mask = times >= move.start
-            local = times[mask] - move.start
-            position[mask] = (base_rev + ramp.position(local)) * steps_per_rev
-            velocity[mask] = ramp.velocity_at(local)
-            span = (end - move.start) if np.isfinite(end) else 0.0
-            base_rev += float(ramp.position(span)) if np.isfinite(end) else 0.0
-            speed = float(ramp.velocity_at(span)) if np.isfinite(end) else speed
-    return position, velocity
+    position, velocity = LegTrack.from_moves(moves, steps_per_rev).evaluate(times)
+    return position, velocity / steps_per_rev

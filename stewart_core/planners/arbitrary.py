@@ -1,0 +1,234 @@
+"""Algorithm 3 — arbitrary paths in continuous mode, with look-ahead at reversals (SPEC §7).
+
+1. Divide the path into n segments (n + 1 points, uniform in time); 2. IK at every point (eq 16);
+3. Δ_ij = l_i,j+1 − l_ij; 4. per segment, travel time t_j and, per leg, the A and V that carry it
+exactly Δ_ij in t_j. **[reconstructed]** stable form: ramp for τ = ρ·t_j from the current speed
+v₀ to V, then hold V:
+
+    Δ = v₀τ/2 + Vτ/2 + V(t_j − τ)   ⇒   V = (Δ − v₀τ/2) / (t_j − τ/2),   A = |V − v₀| / τ
+
+5. Look-ahead: a leg whose Δ changes sign after segment j must end segment j at rest — it ramps
+to V = 0 over t' = 2Δ_ij/v₀ (τ = t'); that t' becomes the travel time of all legs for this segment
+and the next one, then the travel time returns to its old value. The last segment ends every
+leg at rest the same way.
+
+ρ = 1 is the "tempting" variant SPEC §7 warns about (V = 2Δ/t_j − v₀: velocities oscillate
+segment after segment); it is kept as a parameter value so tests can show it is worse.
+
+Quantization: each segment aims at the *absolute* target l_i,j+1 from the leg's actual
+(quantized) position and speed, so the rounding of A and V is carried into the next segment and
+never accumulates. A is rounded up, so a ramp always ends within its segment (a G that comes
+before the ramp is done would wait in the indexer's buffer). Every leg ends at rest; a last
+normal-mode move of a few steps per leg (:func:`landing_steps`) then puts it exactly on its
+target in whole steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry import PlatformGeometry
+from ..indexer import IndexerConfig
+from ..line import LineModel
+from ..motion import whole_steps
+from ..paths import GripperPath
+from ..plan import Plan
+from .base import (
+    LEGS,
+    CommandStyle,
+    PlannerParams,
+    StreamBuilder,
+    assemble,
+    bounded,
+    grid_ceil,
+    leg_targets,
+)
+
+NAME = "arbitrary"
+
+#: Bounds on a look-ahead travel time, as multiples of the nominal one (**[reconstructed]**: the
+#: report gives none, and t' = 2Δ/v₀ is unbounded when Δ or v₀ is tiny). Only stretched: a
+#: shorter segment would steepen every other leg's ramp and crowd the line. The last segment,
+#: which delays nothing after it, may stretch further so every leg stops on its target.
+LOOKAHEAD_RANGE = (1.0, 2.0)
+FINAL_STOP_MAX = 4.0
+
+
+@dataclass(frozen=True)
+class Params(PlannerParams):
+    """Algorithm 3's choices: n segments (**[default]** 100) and the ramp fraction ρ (0.1)."""
+
+    planner = NAME
+    n: int = bounded(100, minval=1, maxval=1_000_000)
+    rho: float = bounded(0.1, above=0.0, maxval=1.0)
+
+
+@dataclass
+class LegState:
+    """A leg's exact motion at a segment boundary: position (steps) and speed (steps/s)."""
+
+    position: float = 0.0
+    speed: float = 0.0
+
+
+def ramp_and_hold(
+    delta: float, v0: float, duration: float, rho: float, max_accel: float
+) -> tuple[float, float]:
+    """V (signed) and A that cover ``delta`` in ``duration`` from speed ``v0``: ramp, then hold.
+
+    The ramp lasts τ = ρ·duration (SPEC §7's stable form) unless that needs more than
+    ``max_accel``; then it ramps at ``max_accel`` for as long as it takes (**[reconstructed]**:
+    the report does not say how its ramps respect a_max). With e = Δ − v₀t the distance condition
+    Δ = V·t − (V − v₀)·τ/2 and τ = |V − v₀|/a give V − v₀ = sign(e)·a·(t − √(t² − 2|e|/a)); when
+    even a ramp over the whole segment falls short (t² < 2|e|/a) it ramps all the way and the
+    shortfall is carried into the next segment. Units: steps, seconds.
+    """
+    tau = rho * duration
+    velocity = (delta - v0 * tau / 2.0) / (duration - tau / 2.0)
+    if abs(velocity - v0) <= max_accel * tau:
+        return velocity, abs(velocity - v0) / tau
+    excess = delta - v0 * duration
+    root = duration * duration - 2.0 * abs(excess) / max_accel
+    change = max_accel * (duration - math.sqrt(root)) if root > 0 else max_accel * duration
+    return v0 + math.copysign(change, excess), max_accel
+
+
+def advance(state: LegState, v1: float, accel: float, duration: float) -> None:
+    """Move ``state`` through an MC segment: ramp to ``v1`` at ``accel`` (steps/s²), hold."""
+    v0 = state.speed
+    tau = min(abs(v1 - v0) / accel, duration) if accel > 0 else 0.0
+    a = math.copysign(accel, v1 - v0) if tau > 0 else 0.0
+    ramp = v0 * tau + 0.5 * a * tau * tau
+    speed = v0 + a * tau
+    state.position += ramp + speed * (duration - tau)
+    state.speed = speed
+
+
+def landing_steps(position: float, target: int) -> int:
+    """Whole steps D so that a leg at rest at ``position`` (steps) ends on ``target`` after an
+    MN move of D steps — counted as the indexer counts, :func:`~stewart_core.motion.whole_steps`."""
+    d = target - int(whole_steps(position))
+    for candidate in (d, d + 1, d - 1):
+        if int(whole_steps(position + candidate)) == target:
+            return candidate
+    raise AssertionError(f"no landing move reaches {target} from {position}")
+
+
+def land(
+    builder: StreamBuilder,
+    states: dict[int, LegState],
+    final: tuple[int, ...],
+    at: float,
+    indexer: IndexerConfig,
+) -> float:
+    """After every leg is at rest: the short MN moves that put each exactly on its target.
+
+    Returns the path time the last of them ends (``at`` if none is needed).
+    """
+    from ..motion import PresetProfile
+
+    end = at
+    spr = indexer.steps_per_rev
+    needed = []
+    for leg in LEGS:
+        d = landing_steps(states[leg].position, final[leg - 1])
+        if d != 0:
+            # A few steps: a triangle at the acceleration limit lasts milliseconds.
+            accel = indexer.max_acceleration
+            velocity = grid_ceil(indexer, math.sqrt(accel * abs(d) / spr))
+            builder.prepare(leg, "MN", accel, velocity, steps=d, hint=at)
+            needed.append(leg)
+    if needed:
+        begun = builder.go(needed, at, strict=False)
+        for leg in needed:
+            move = builder.current_move(leg)
+            profile = PresetProfile((move.steps or 0) / spr, move.accel, move.velocity)
+            end = max(end, begun[leg] + profile.duration)
+            states[leg].position += move.steps or 0
+    return end
+
+
+def reversals(points: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """(n, 6): True where a leg must be at rest at the end of segment j — its Δ changes sign
+    after it (look-ahead), and at the last segment."""
+    delta = np.diff(points, axis=0)
+    sign = np.sign(delta)
+    stop = np.zeros(delta.shape, dtype=bool)
+    stop[:-1] = sign[:-1] * sign[1:] < 0
+    stop[-1] = True
+    return stop
+
+
+def plan(
+    path: GripperPath,
+    geometry: PlatformGeometry,
+    indexer: IndexerConfig,
+    params: Params | None = None,
+    *,
+    line: LineModel | None = None,
+) -> Plan:
+    """Algorithm 3 on ``path`` with n uniform segments and ramp fraction ρ."""
+    params = params or Params()
+    line = line or LineModel()
+    n, rho = params.n, params.rho
+    times = np.linspace(0.0, path.duration, n + 1)
+    targets = leg_targets(path, geometry, indexer, times)
+    points = targets.steps.copy()
+    final = targets.final_steps
+    points[-1] = final
+    stops = reversals(points)
+    spr = indexer.steps_per_rev
+    max_accel = indexer.max_acceleration * spr
+    builder = StreamBuilder(indexer, line, CommandStyle())
+    states = {leg: LegState() for leg in LEGS}
+    nominal = path.duration / n
+    low, high = LOOKAHEAD_RANGE
+    clock = 0.0
+    override: tuple[float, int] | None = None
+    for j in range(n):
+        duration = nominal
+        if override is not None:
+            duration, left = override
+            override = (duration, left - 1) if left > 1 else None
+        wanted = {leg: points[j + 1, leg - 1] - states[leg].position for leg in LEGS}
+        # Look-ahead (step 5): the stopping legs' t' = 2Δ/v₀ sets this and the next segment.
+        stopping = [leg for leg in LEGS if stops[j, leg - 1]]
+        rests = [
+            2.0 * abs(wanted[leg] / states[leg].speed)
+            for leg in stopping
+            if states[leg].speed * wanted[leg] > 0
+        ]
+        if rests and override is None:
+            longest = FINAL_STOP_MAX if j == n - 1 else high
+            duration = min(max(max(rests), low * nominal), longest * nominal)
+            override = (duration, 1)
+        for leg in LEGS:
+            state = states[leg]
+            v0 = state.speed
+            if stops[j, leg - 1]:
+                v1 = 0.0
+                if v0 * wanted[leg] > 0:
+                    accel = max(v0 * v0 / (2.0 * abs(wanted[leg])), abs(v0) / duration)
+                else:
+                    accel = abs(v0) / (rho * duration)
+            else:
+                v1, accel = ramp_and_hold(wanted[leg], v0, duration, rho, max_accel)
+                if v0 != 0 and v1 * v0 < 0:
+                    # A moving leg cannot reverse (PROTOCOL: H waits for rest): stop instead.
+                    v1, accel = 0.0, min(abs(v0) / (rho * duration), max_accel)
+            velocity = indexer.quantize(abs(v1) / spr)
+            accel_q = grid_ceil(indexer, accel / spr)
+            direction = 1 if v1 > 0 else -1 if v1 < 0 else (1 if v0 >= 0 else -1)
+            builder.prepare(leg, "MC", accel_q, velocity, direction=direction, hint=clock)
+        builder.go(LEGS, clock, strict=True)
+        for leg in LEGS:
+            move = builder.current_move(leg)
+            v1 = move.direction * move.velocity * spr
+            advance(states[leg], v1, move.accel * spr, duration)
+        clock += duration
+    land(builder, states, final, clock, indexer)
+    return assemble(NAME, params, path, indexer, line, targets, builder.finish(), n)

@@ -1,0 +1,468 @@
+"""What every planner shares: parameters, leg targets, the command stream, the finished Plan.
+
+A planner module (in the manner of Klipper's ``klippy/kinematics/*.py``) defines ``NAME``, a
+frozen ``Params`` dataclass built on :class:`PlannerParams`, and
+``plan(path, geometry, indexer, params, *, line=None) -> Plan``. It computes leg targets by IK
+(:func:`leg_targets`), decides each leg's moves, and hands every set-up and every G to a
+:class:`StreamBuilder`, which writes the command text, times it on the line and records the
+quantized :class:`~stewart_core.plan.IndexerMove` each G starts — so the commands and the moves
+the simulation replays cannot disagree.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..config import check_bounds, dataclass_kwargs
+from ..errors import ConfigError
+from ..geometry import PlatformGeometry
+from ..indexer import IndexerConfig, command, format_distance, format_number
+from ..kinematics import inverse_kinematics
+from ..line import LineModel
+from ..paths import GripperPath, payload_poses
+from ..plan import IndexerMove, LegTrack, Mode, Plan, PlanSummary, ScheduledCommand
+
+FloatArray = NDArray[np.float64]
+
+#: Legs 1–6, the unit addresses.
+LEGS = (1, 2, 3, 4, 5, 6)
+
+#: Window over which the summary's peak line utilization is measured, seconds.
+UTILIZATION_WINDOW_S = 1.0
+
+
+# -- parameters --------------------------------------------------------------------------------
+
+
+def bounded(default: Any, **bounds: Any) -> Any:
+    """A parameter field with its bounds stated where it is declared (``minval=2``...).
+
+    ``choices=(...)`` for strings; ``above``/``below``/``minval``/``maxval`` for numbers.
+    """
+    return field(default=default, metadata=bounds)
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """Base of every planner's parameters: validated on construction, read from JSON.
+
+    JSON form ``{"name": "arbitrary", "n": 100, "rho": 0.1}``; unknown fields, wrong types and
+    out-of-range values raise :class:`~stewart_core.errors.ConfigError` naming the field.
+    """
+
+    planner: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            name = f"planner.{self.planner}.{f.name}"
+            if value is None:
+                continue
+            choices = f.metadata.get("choices")
+            if choices is not None:
+                if value not in choices:
+                    raise ConfigError(f"{name} = {value!r} must be one of {list(choices)}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ConfigError(f"{name} = {value!r} must be a number")
+            if f.type in ("int", "int | None") and not isinstance(value, int):
+                raise ConfigError(f"{name} = {value!r} must be an integer")
+            bounds = {
+                k: f.metadata[k] for k in ("above", "below", "minval", "maxval") if k in f.metadata
+            }
+            check_bounds(name, value, **bounds)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> Self:
+        """Parameters from their JSON form (``name`` is allowed and ignored here)."""
+        kwargs = dataclass_kwargs(f"planner.{cls.planner}", cls, data or {}, ignore=("name",))
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.planner, **{f.name: getattr(self, f.name) for f in fields(self)}}
+
+
+# -- targets -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LegTargets:
+    """Leg targets at path times: ``steps`` (N, 6) continuous steps from ``start_lengths``."""
+
+    times: FloatArray
+    start_lengths: tuple[float, ...]
+    steps: FloatArray
+
+    @property
+    def final_steps(self) -> tuple[int, ...]:
+        """The net displacement each leg must make, in whole steps (rounded once, here)."""
+        return tuple(int(v) for v in np.rint(self.steps[-1]))
+
+
+def leg_targets(
+    path: GripperPath,
+    geometry: PlatformGeometry,
+    indexer: IndexerConfig,
+    times: FloatArray,
+) -> LegTargets:
+    """IK (eq 16) of the payload poses (eq 35) at ``times``, as steps from the start pose."""
+    lengths = inverse_kinematics(geometry, payload_poses(geometry, path, times))
+    start = inverse_kinematics(geometry, payload_poses(geometry, path, [0.0]))[0]
+    steps = (lengths - start) / indexer.step_length
+    return LegTargets(times, tuple(float(v) for v in start), steps)
+
+
+# -- the command stream ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CommandStyle:
+    """How set-up commands are written.
+
+    ``shortest``: ``12.5``/``.5`` instead of ``12.50``/``0.50``. ``only_changed``: skip an A,
+    V or D a unit already holds (the report's planners send every value of every move).
+    """
+
+    shortest: bool = False
+    only_changed: bool = False
+
+
+@dataclass
+class _Unit:
+    """What one indexer holds once the set-ups sent so far are processed (None = unknown)."""
+
+    mode: Mode | None = None
+    accel: float | None = None
+    velocity: float | None = None
+    steps: int | None = None
+    direction: int | None = None
+    last_go_due: float = 0.0
+
+
+@dataclass
+class _Setup:
+    leg: int
+    text: str
+    after: float
+    sent: float = math.nan
+    due: float = math.nan
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A finished stream: moves, commands, send start of each command, path offset."""
+
+    moves: tuple[IndexerMove, ...]
+    commands: tuple[ScheduledCommand, ...]
+    sent: FloatArray
+    path_start: float
+    late: tuple[tuple[float, float], ...]
+
+
+class StreamBuilder:
+    """Writes set-ups and Gs, schedules them on the line and records the moves they start.
+
+    Times given to :meth:`go` are **path times**; the builder fixes the offset to plan time at
+    the first G (once the first set-ups are on the line). A G is sent exactly at its due time
+    and acts when its delimiter arrives, ``nbytes`` character times later: that instant is the
+    move's ``start``. Set-ups wait in a queue per leg; before each G the builder sends the ones
+    that G needs, and any others that fit in the time left before it (earliest first), so a
+    later G does not have to wait for them. Line time counts the poll reserve
+    (:meth:`LineModel.send_time`).
+    """
+
+    def __init__(
+        self, indexer: IndexerConfig, line: LineModel, style: CommandStyle | None = None
+    ) -> None:
+        self.indexer = indexer
+        self.line = line
+        self.style = style or CommandStyle()
+        self.units = {leg: _Unit() for leg in LEGS}
+        self._queue: dict[int, list[_Setup]] = {leg: [] for leg in LEGS}
+        self._hint: dict[int, float] = {}
+        self._open: dict[int, list[_Setup]] = {leg: [] for leg in LEGS}
+        self._sent: list[_Setup | tuple[ScheduledCommand, float]] = []
+        self._moves: list[IndexerMove] = []
+        self._current: dict[int, IndexerMove] = {}
+        self._late: list[tuple[float, float]] = []
+        self.cursor = 0.0
+        self.offset: float | None = None
+
+    # -- set-ups --------------------------------------------------------------------------------
+
+    def _number(self, value: float) -> str:
+        return format_number(value, self.indexer.decimals, shortest=self.style.shortest)
+
+    def prepare(
+        self,
+        leg: int,
+        mode: Mode,
+        accel: float,
+        velocity: float,
+        *,
+        direction: int = 1,
+        steps: int | None = None,
+        hint: float | None = None,
+    ) -> None:
+        """Queue the set-ups that make ``leg``'s next G run this move (values quantized).
+
+        MN: ``steps`` signed (its sign is the direction). MC: ``direction`` ±1 sent as H when
+        it differs from the unit's. ``hint``: path time of the G that will use them (orders
+        the early sending).
+        """
+        unit = self.units[leg]
+        texts: list[str] = []
+        every = not self.style.only_changed
+        if unit.mode != mode:
+            texts.append(command(leg, mode))
+            unit.mode = mode
+        ramps = True
+        if mode == "MC":
+            turning = velocity > 0 and unit.direction != direction
+            if turning:
+                texts.append(command(leg, "H", "+" if direction > 0 else "-"))
+                unit.direction = direction
+            # An MC G with the V (and direction) the unit already runs ramps for no time.
+            ramps = turning or velocity != unit.velocity
+        if unit.accel is None or (unit.accel != accel and ramps) or every:
+            texts.append(command(leg, "A", self._number(accel)))
+            unit.accel = accel
+        if every or unit.velocity != velocity:
+            texts.append(command(leg, "V", self._number(velocity)))
+            unit.velocity = velocity
+        if mode == "MN":
+            if steps is None:
+                raise ValueError("an MN move needs its distance in steps")
+            if every or unit.steps != steps:
+                texts.append(command(leg, "D", format_distance(steps)))
+                unit.steps = steps
+        self._queue[leg].extend(_Setup(leg, text, unit.last_go_due) for text in texts)
+        if hint is not None:
+            self._hint[leg] = hint
+
+    def _send(self, setup: _Setup) -> None:
+        start = max(self.cursor, setup.after)
+        setup.sent = start
+        self.cursor = start + self.line.send_time(len(setup.text) + 1)
+        self._sent.append(setup)
+        self._open[setup.leg].append(setup)
+
+    def _send_queued(self, legs: Sequence[int], deadline: float | None) -> None:
+        """Send ``legs``' queued set-ups; first, others that fit before ``deadline``."""
+        needed = [s for leg in legs for s in self._queue[leg]]
+        for leg in legs:
+            self._queue[leg] = []
+        if deadline is not None:
+            spare = (
+                deadline - self.cursor - sum(self.line.send_time(len(s.text) + 1) for s in needed)
+            )
+            others = sorted(
+                (leg for leg in LEGS if self._queue[leg]), key=lambda leg: self._hint.get(leg, 0.0)
+            )
+            for leg in others:
+                cost = sum(self.line.send_time(len(s.text) + 1) for s in self._queue[leg])
+                if cost > spare:
+                    break
+                spare -= cost
+                for setup in self._queue[leg]:
+                    self._send(setup)
+                self._queue[leg] = []
+        for setup in needed:
+            self._send(setup)
+
+    # -- go ---------------------------------------------------------------------------------------
+
+    def go(self, legs: Sequence[int], at: float, *, strict: bool = True) -> dict[int, float]:
+        """Start ``legs`` at path time ``at``: one broadcast G for all six, else one G each.
+
+        ``strict``: the G goes at its time even if the line is not free (the plan is then late
+        and validation refuses it: continuous-mode timing cannot slip). Otherwise the G waits
+        for the line and the move starts later (normal mode: the delay is part of the plan).
+        Returns each started leg's move start in path time.
+        """
+        order = tuple(sorted(set(legs)))
+        groups: list[tuple[int | None, tuple[int, ...]]] = (
+            [(None, LEGS)] if order == LEGS else [(leg, (leg,)) for leg in order]
+        )
+        starts: dict[int, float] = {}
+        for address, started in groups:
+            text = command(address, "G")
+            wire = self.line.wire_time(len(text) + 1)
+            if self.offset is None:
+                self._send_queued(LEGS, None)
+                due = self.cursor
+                self.offset = due + wire - at
+            else:
+                desired = at + self.offset - wire
+                self._send_queued(started, desired)
+                if self.cursor > desired + 1e-9:
+                    if strict:
+                        self._late.append((desired, self.cursor - desired))
+                    else:
+                        desired = self.cursor
+                due = desired
+            for leg in started:
+                for setup in self._open[leg]:
+                    setup.due = due
+                self._open[leg] = []
+            due = float(due)
+            g = ScheduledCommand(due=due, text=text, go=True, after=due)
+            self._sent.append((g, due))
+            self.cursor = max(self.cursor, due) + self.line.send_time(g.nbytes)
+            start = float(due + wire)
+            for leg in started:
+                unit = self.units[leg]
+                unit.last_go_due = due
+                move = self._move(leg, unit, start)
+                self._moves.append(move)
+                self._current[leg] = move
+                starts[leg] = start - self.offset
+                if unit.mode == "MN":
+                    # D's sign set the direction: what H holds now is not ours to assume.
+                    unit.direction = None
+        return starts
+
+    def _move(self, leg: int, unit: _Unit, start: float) -> IndexerMove:
+        if unit.mode is None or unit.accel is None or unit.velocity is None:
+            raise ValueError(f"leg {leg}: G before its mode, A and V were set")
+        if unit.mode == "MN":
+            steps = unit.steps or 0
+            direction = 1 if steps >= 0 else -1
+            return IndexerMove(leg, "MN", start, unit.accel, unit.velocity, direction, steps)
+        return IndexerMove(leg, "MC", start, unit.accel, unit.velocity, unit.direction or 1)
+
+    def current_move(self, leg: int) -> IndexerMove:
+        """The move ``leg``'s latest G started."""
+        return self._current[leg]
+
+    def path_time(self, plan_time: float) -> float:
+        return plan_time - (self.offset or 0.0)
+
+    def finish(self) -> Stream:
+        """The stream in send order. Set-ups left without a G are an error of the planner."""
+        if any(self._queue[leg] for leg in LEGS):
+            raise ValueError("set-up commands queued with no G to use them")
+        commands: list[ScheduledCommand] = []
+        sent: list[float] = []
+        for item in self._sent:
+            if isinstance(item, _Setup):
+                commands.append(ScheduledCommand(item.due, item.text, False, item.after))
+                sent.append(item.sent)
+            else:
+                commands.append(item[0])
+                sent.append(item[1])
+        return Stream(
+            moves=tuple(self._moves),
+            commands=tuple(commands),
+            sent=np.array(sent),
+            path_start=self.offset or 0.0,
+            late=tuple(self._late),
+        )
+
+
+# -- quantized values --------------------------------------------------------------------------
+
+
+def grid_floor(indexer: IndexerConfig, value: float) -> float:
+    """The largest A or V on the indexer's grid ≤ ``value``, at least one grid step."""
+    step = indexer.resolution
+    return round(max(math.floor(value / step + 1e-9), 1) * step, indexer.decimals)
+
+
+def grid_nearest(indexer: IndexerConfig, value: float) -> float:
+    """``value`` rounded to the indexer's grid, at least one grid step."""
+    return max(indexer.quantize(value), indexer.resolution)
+
+
+def grid_ceil(indexer: IndexerConfig, value: float) -> float:
+    """The smallest A or V on the indexer's grid ≥ ``value``, at least one grid step."""
+    step = indexer.resolution
+    return round(max(math.ceil(value / step - 1e-9), 1) * step, indexer.decimals)
+
+
+# -- the finished plan -------------------------------------------------------------------------
+
+
+def line_utilization(
+    commands: Sequence[ScheduledCommand], sent: FloatArray, line: LineModel
+) -> float:
+    """Peak share of the host → chain wire the commands occupy in any window of
+    :data:`UTILIZATION_WINDOW_S` from the first G on (the lead-in burst before it is excluded:
+    nothing moves yet)."""
+    if not commands:
+        return 0.0
+    go_index = next((i for i, c in enumerate(commands) if c.go), None)
+    if go_index is None:
+        return 0.0
+    begin = sent[go_index:]
+    nbytes = np.array([c.nbytes for c in commands[go_index:]], dtype=float)
+    end = begin + nbytes * line.char_time
+    busy = np.concatenate([[0.0], np.cumsum(end - begin)])
+    window = UTILIZATION_WINDOW_S
+    # Busy time in [s, s + W] for s at each command's start: whole commands by index, the last
+    # one cut at the window's end.
+    last = np.searchsorted(begin, begin + window, side="left")
+    whole = busy[last - 1] - busy[np.arange(begin.size)]
+    cut = np.minimum(end[last - 1], begin + window) - begin[last - 1]
+    total = whole - (end[last - 1] - begin[last - 1]) + cut
+    span = min(window, max(float(end[-1] - begin[0]), 1e-9))
+    return float(min(total.max() / span, 1.0))
+
+
+def assemble(
+    planner: str,
+    params: PlannerParams,
+    path: GripperPath,
+    indexer: IndexerConfig,
+    line: LineModel,
+    targets: LegTargets,
+    stream: Stream,
+    segments: int,
+) -> Plan:
+    """The Plan of a finished stream, with its summary figures (SPEC §7)."""
+    spr = indexer.steps_per_rev
+    by_leg = [tuple(m for m in stream.moves if m.leg == leg) for leg in LEGS]
+    tracks = tuple(LegTrack.from_moves(moves, spr) for moves in by_leg)
+    step = indexer.step_length
+    leg_min, leg_max, peak_speed, peak_accel = [], [], [], []
+    end = 0.0
+    for track, start in zip(tracks, targets.start_lengths, strict=True):
+        ends = np.append(track.start[1:], track.start[-1])
+        end_v = track.velocity + track.accel * (ends - track.start)
+        positions = start + track.position * step
+        leg_min.append(float(positions.min()))
+        leg_max.append(float(positions.max()))
+        peak_speed.append(float(max(np.abs(track.velocity).max(), np.abs(end_v).max()) * step))
+        peak_accel.append(float(np.abs(track.accel).max() * step))
+        end = max(end, float(track.start[-1]))
+    last_command = max((c.due + line.wire_time(c.nbytes) for c in stream.commands), default=0.0)
+    summary = PlanSummary(
+        duration_s=max(end, last_command),
+        segments=segments,
+        leg_min=tuple(leg_min),
+        leg_max=tuple(leg_max),
+        peak_speed=tuple(peak_speed),
+        peak_accel=tuple(peak_accel),
+        total_bytes=sum(c.nbytes for c in stream.commands),
+        peak_line_utilization=line_utilization(stream.commands, stream.sent, line),
+        baud=line.baud,
+    )
+    plan = Plan(
+        planner=planner,
+        params=params.to_dict(),
+        path=path.to_dict(),
+        indexer=indexer,
+        start_lengths=targets.start_lengths,
+        moves=tuple(sorted(stream.moves, key=lambda m: (m.start, m.leg))),
+        commands=stream.commands,
+        final_steps=targets.final_steps,
+        summary=summary,
+        path_start=stream.path_start,
+    )
+    return plan.with_tracks(tracks)
