@@ -24,6 +24,8 @@ from stewart_core.errors import ConfigError, ConvergenceError, StewartError, Wor
 from .auth import UNAUTHORIZED, request_authorized, route_protected
 from .console import Conflict, Console, NotFound, PlanningError
 from .routers import config, control, events, health, kinematics, log, plans, runs, status
+from .routers.planners import router as planners_router
+from .routers.scene import router as scene_router
 
 #: Largest request body accepted (a waypoint CSV of some 50,000 rows fits).
 MAX_BODY_BYTES = 4 * 1024 * 1024
@@ -212,6 +214,9 @@ def create_app(
     _install_error_handlers(app)
     for module in (health, status, control, config, kinematics, plans, runs, log, events):
         app.include_router(module.router)
+    # The page's helpers: the planners' parameters for its editor, the 3D scene's port.
+    app.include_router(planners_router)
+    app.include_router(scene_router)
     if web_dir is not None and web_dir.is_dir():
         # Last: the page and its assets at "/" (no token; the page asks for it).
         app.mount("/", StaticFiles(directory=web_dir, html=True, check_dir=False), name="web")
