@@ -515,6 +515,12 @@ class Console:
         self._compute_pending_errors()
         self.hub.close()
         self.store.flush()
+        closer = getattr(self.scene, "close", None)
+        if closer is not None:
+            try:
+                closer()
+            except Exception:
+                log.exception("closing the scene")
 
     def _start_worker(self) -> None:
         assert self.backend is not None
@@ -720,26 +726,31 @@ class Console:
             return self.status()
 
     def set_config(self, config: ConsoleConfig) -> dict[str, Any]:
-        """Apply a new configuration: the worker restarts with it, so homing is needed again."""
+        """Apply a new configuration: the worker restarts with it, so homing is needed again.
+
+        Answers at once: the old worker is shut down in the background and the event thread
+        starts the new one (and the emulator again, when what it models changed).
+        """
         with self._lock:
             self.rules.check_configure()
+            self.store.set_setting("config", config.to_dict())
+            if config == self.config:
+                return self.status()
             self.config = config
             self._plans.clear()
-            self.store.set_setting("config", config.to_dict())
             self.store.log("action", "configuration changed", data=config.to_dict())
-            old = self._worker
-            self._worker = None
+            old, self._worker = self._worker, None
             self.rules.worker_state = "disconnected"
             self.rules.homed = False
             self._steps = self._lengths = None
             self._pose = None
-        if old is not None:
-            self._shutdown_worker(old)
-        if self.backend is not None:
-            self._start_worker()
-        with self._lock:
+            if self.backend is not None:
+                self._restart_at = time.monotonic()
             self._publish_state()
-            return self.status()
+            status = self.status()
+        if old is not None:
+            threading.Thread(target=self._shutdown_worker, args=(old,), daemon=True).start()
+        return status
 
     def _shutdown_worker(self, worker: WorkerLike) -> None:
         with contextlib.suppress(Exception):
@@ -896,6 +907,8 @@ class Console:
                 return
             except (EOFError, OSError, ValueError):
                 return
+            if worker is not self._worker:
+                return  # a replaced worker's last words: its state is no longer ours
             try:
                 self._handle(event)
             except Exception:

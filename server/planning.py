@@ -18,18 +18,19 @@ from typing import Any
 
 import numpy as np
 
+from stewart_core.cases import evaluate, study_case
 from stewart_core.errors import StewartError, WorkspaceError
 from stewart_core.line import LineModel
 from stewart_core.paths import GripperPath, path_from_dict
 from stewart_core.planners import PLANNERS, parse_params
-from stewart_core.simulate import Simulation, simulate, track, tracking_errors
+from stewart_core.simulate import Simulation, track, tracking_errors
 
 from .config import ConsoleConfig
 from .console import PlannedRequest, PlanningError
 from .store import PlanRecord
 
 #: Most points of each plotted series (velocity, desired, predicted).
-MAX_SERIES_POINTS = 2000
+MAX_SERIES_POINTS = 1000
 #: Longest plan the service accepts, seconds (the simulation samples it at 100 Hz).
 MAX_DURATION_S = 3600.0
 #: Most segments a planner may be asked for in one request.
@@ -90,18 +91,13 @@ def errors_dict(simulation: Simulation, path: GripperPath) -> dict[str, Any]:
             actual=simulation.actual[ok],
             desired=simulation.desired[ok],
         )
-    return tracking_errors(simulation, path).to_dict()
+    return tracking_errors(simulation, path, plane=True).to_dict()
 
 
-def _case(name: str) -> tuple[GripperPath, dict[str, Any], dict[str, Any] | None]:
+def _case(name: str) -> tuple[GripperPath, dict[str, Any], dict[str, Any]]:
     """A study case's path, the report's planner for it, and the report's errors (SPEC §8)."""
-    from stewart_core.cases import CASES
-
-    case = CASES[name]
-    report = {
-        "path_error_avg": case.report_error_avg,
-        "path_error_max": case.report_error_max,
-    }
+    case = study_case(name)
+    report = {"path_error_avg": case.report_error_avg, "path_error_max": case.report_error_max}
     return case.path, dict(case.planner), report
 
 
@@ -126,6 +122,9 @@ class CorePlanning:
             raise
         except (StewartError, ValueError) as exc:
             raise PlanningError(str(exc), _error_info(exc)) from None
+        except ImportError as exc:
+            # A planner listed by the core whose module is not installed.
+            raise PlanningError(f"that planner is not available here ({exc.name})") from None
 
     def _plan(self, request: dict[str, Any], config: ConsoleConfig) -> PlannedRequest:
         report: dict[str, Any] | None = None
@@ -143,11 +142,14 @@ class CorePlanning:
             planner = dict(request["planner"])
         _check_cost(path, planner)
         module, params = parse_params(planner)
-        geometry = config.geometry
         line = LineModel(baud=config.serial.baud)
-        plan = module.plan(path, geometry, config.indexer, params, line=line)
-        simulation = simulate(plan, geometry, path=path)
-        errors = errors_dict(simulation, path)
+        # Plan, simulate once at 100 Hz, validate (SPEC §7 checks), measure (SPEC §9).
+        evaluation = evaluate(
+            path, config.geometry, config.indexer, planner, line=line, plane_errors=True
+        )
+        if evaluation.refusal is not None:
+            raise evaluation.refusal
+        plan, simulation = evaluation.plan, evaluation.simulation
         keep = thin(simulation.times.size)
         velocities = simulation.velocities
         assert velocities is not None
@@ -164,7 +166,7 @@ class CorePlanning:
             },
             "desired": desired_series(path),
             "predicted": _series(simulation.times[keep], simulation.actual[keep]),
-            "errors": errors,
+            "errors": evaluation.errors.to_dict(),
             "report_errors": report,
         }
         stored = {k: v for k, v in request.items() if v is not None}

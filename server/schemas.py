@@ -18,6 +18,8 @@ MAX_LENGTH = 1.0e4
 MAX_ANGLE_DEG = 360.0
 #: Poses or length sets in one kinematics request.
 MAX_BATCH = 10_000
+#: Largest plan, run or log id (SQLite's integers are 64-bit).
+MAX_ID = 2**62
 
 Length = Annotated[float, Field(ge=-MAX_LENGTH, le=MAX_LENGTH)]
 PositiveLength = Annotated[float, Field(gt=0.0, le=MAX_LENGTH)]
@@ -186,6 +188,8 @@ class Errors(Out):
     timing_error_max: float | None = None
     samples: int | None = None
     worst_time: float | None = Field(None, description="plan time of the largest path error")
+    plane_error_avg: float | None = Field(None, description="path error in the x–y plane")
+    plane_error_max: float | None = None
 
 
 class ReportErrors(Out):

@@ -8,9 +8,9 @@ from fastapi import APIRouter
 
 from ..config import ConsoleConfig
 from ..schemas import ConfigBody, ConfigOut, ErrorOut
-from .deps import PROTECTED, ConsoleDep
+from .deps import BODY_ERRORS, ERRORS, PROTECTED, ConsoleDep
 
-router = APIRouter(prefix="/api", tags=["config"], dependencies=PROTECTED)
+router = APIRouter(prefix="/api", tags=["config"], dependencies=PROTECTED, responses=ERRORS)
 
 
 @router.get("/config", response_model=ConfigOut)
@@ -21,7 +21,7 @@ def get_config(console: ConsoleDep) -> dict[str, Any]:
 @router.put(
     "/config",
     response_model=ConfigOut,
-    responses={409: {"model": ErrorOut}, 422: {"model": ErrorOut}},
+    responses={**BODY_ERRORS, 409: {"model": ErrorOut, "description": "something is moving"}},
 )
 def put_config(body: ConfigBody, console: ConsoleDep) -> dict[str, Any]:
     """Replace the configuration (missing fields take defaults); refused while anything moves.

@@ -7,10 +7,12 @@ from typing import Any
 from fastapi import APIRouter, status
 
 from ..schemas import ControlOut, ErrorOut, HomeRequest, StatusOut
-from .deps import PROTECTED, ConsoleDep
+from .deps import BODY_ERRORS, ERRORS, PROTECTED, ConsoleDep
 
-router = APIRouter(prefix="/api", tags=["control"], dependencies=PROTECTED)
-CONFLICT = {409: {"model": ErrorOut, "description": "not possible in the current state"}}
+router = APIRouter(prefix="/api", tags=["control"], dependencies=PROTECTED, responses=ERRORS)
+CONFLICT: dict[int | str, dict[str, Any]] = {
+    409: {"model": ErrorOut, "description": "not possible in the current state"}
+}
 
 
 @router.post("/estop", response_model=ControlOut)
@@ -26,7 +28,10 @@ async def stop(console: ConsoleDep) -> dict[str, Any]:
 
 
 @router.post(
-    "/home", response_model=StatusOut, status_code=status.HTTP_202_ACCEPTED, responses=CONFLICT
+    "/home",
+    response_model=StatusOut,
+    status_code=status.HTTP_202_ACCEPTED,
+    responses={**BODY_ERRORS, **CONFLICT},
 )
 def home(console: ConsoleDep, body: HomeRequest | None = None) -> dict[str, Any]:
     """Start homing; the state returns to ``idle`` (homed) when it is done."""

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, Request
 
 from ..auth import require_token, require_token_or_query
 from ..console import Console
+from ..schemas import ErrorOut
 
 
 def get_console(request: Request) -> Console:
@@ -20,3 +21,14 @@ ConsoleDep = Annotated[Console, Depends(get_console)]
 PROTECTED = [Depends(require_token)]
 #: For downloads a page links to (``?token=`` allowed).
 PROTECTED_LINK = [Depends(require_token_or_query)]
+
+#: Answers every protected route may give, documented so clients (and schema checks) know them.
+ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorOut, "description": "missing or wrong token"},
+    422: {"model": ErrorOut, "description": "invalid input: the message names the field"},
+}
+#: Routes with a body may also be refused for its size.
+BODY_ERRORS: dict[int | str, dict[str, Any]] = {
+    **ERRORS,
+    413: {"model": ErrorOut, "description": "request body too large"},
+}

@@ -12,17 +12,17 @@ from stewart_core import check_limits, forward_kinematics, gripper_to_payload, i
 
 from ..console import pose_dict
 from ..schemas import (
-    ErrorOut,
     ForwardRequest,
     ForwardResponse,
     InverseRequest,
     InverseResponse,
     Pose,
 )
-from .deps import PROTECTED, ConsoleDep
+from .deps import BODY_ERRORS, ERRORS, PROTECTED, ConsoleDep
 
-router = APIRouter(prefix="/api/kinematics", tags=["kinematics"], dependencies=PROTECTED)
-INVALID = {422: {"model": ErrorOut, "description": "invalid input"}}
+router = APIRouter(
+    prefix="/api/kinematics", tags=["kinematics"], dependencies=PROTECTED, responses=ERRORS
+)
 #: Violations listed in one answer; the flag says when there were more.
 MAX_VIOLATIONS = 1000
 
@@ -35,7 +35,7 @@ def _radians(poses: list[Pose]) -> np.ndarray:
     return values
 
 
-@router.post("/inverse", response_model=InverseResponse, responses=INVALID)
+@router.post("/inverse", response_model=InverseResponse, responses=BODY_ERRORS)
 def inverse(body: InverseRequest, console: ConsoleDep) -> dict[str, Any]:
     """Leg lengths and limit violations (stroke, joint cone) of payload or gripper poses."""
     geometry = console.config.geometry
@@ -56,7 +56,7 @@ def inverse(body: InverseRequest, console: ConsoleDep) -> dict[str, Any]:
     }
 
 
-@router.post("/forward", response_model=ForwardResponse, responses=INVALID)
+@router.post("/forward", response_model=ForwardResponse, responses=BODY_ERRORS)
 def forward(body: ForwardRequest, console: ConsoleDep) -> dict[str, Any]:
     """Payload poses of leg length sets by Newton–Raphson; unconverged items are null."""
     geometry = console.config.geometry

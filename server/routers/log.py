@@ -6,20 +6,20 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
 
-from ..schemas import LogLine
-from .deps import PROTECTED, ConsoleDep
+from ..schemas import MAX_ID, LogLine
+from .deps import ERRORS, PROTECTED, ConsoleDep
 
-router = APIRouter(prefix="/api", tags=["log"], dependencies=PROTECTED)
+router = APIRouter(prefix="/api", tags=["log"], dependencies=PROTECTED, responses=ERRORS)
 Kind = Literal["tx", "rx", "fault", "action", "error"]
 
 
 @router.get("/log", response_model=list[LogLine])
 def read_log(
     console: ConsoleDep,
-    run_id: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+    run_id: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
     kind: Annotated[list[Kind] | None, Query(description="only these kinds")] = None,
     after_id: Annotated[
-        int, Query(ge=0, le=2**62, description="page on: the last id you have")
+        int, Query(ge=0, le=MAX_ID, description="page on: the last id you have")
     ] = 0,
     limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
 ) -> list[dict[str, Any]]:

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, status
-from fastapi.responses import PlainTextResponse
+from fastapi import APIRouter, Path, Query, status
+from fastapi.responses import PlainTextResponse, Response
 
-from ..schemas import ErrorOut, PlanListItem, PlanOut, PlanRequest, RunOut
+from ..schemas import MAX_ID, ErrorOut, PlanListItem, PlanOut, PlanRequest, RunOut
 from ..store import PlanRecord
-from .deps import PROTECTED, PROTECTED_LINK, ConsoleDep
+from .deps import BODY_ERRORS, ERRORS, PROTECTED, PROTECTED_LINK, ConsoleDep
 
-router = APIRouter(prefix="/api/plans", tags=["plans"])
+#: Ids are SQLite integers: anything larger cannot exist.
+PlanId = Annotated[int, Path(ge=1, le=MAX_ID)]
+
+router = APIRouter(prefix="/api/plans", tags=["plans"], responses=ERRORS)
 NOT_FOUND = {404: {"model": ErrorOut, "description": "no such plan"}}
 
 
@@ -35,7 +38,7 @@ def plan_out(record: PlanRecord) -> dict[str, Any]:
     response_model=PlanOut,
     status_code=status.HTTP_201_CREATED,
     dependencies=PROTECTED,
-    responses={422: {"model": ErrorOut, "description": "invalid or infeasible plan"}},
+    responses={**BODY_ERRORS, 422: {"model": ErrorOut, "description": "invalid or infeasible"}},
 )
 def create_plan(body: PlanRequest, console: ConsoleDep) -> dict[str, Any]:
     """Plan a path (or a study case); refused with the leg, time, value and limit if infeasible."""
@@ -54,21 +57,25 @@ def list_plans(
 
 
 @router.get("/{plan_id}", response_model=PlanOut, responses=NOT_FOUND, dependencies=PROTECTED)
-def get_plan(plan_id: int, console: ConsoleDep) -> dict[str, Any]:
+def get_plan(plan_id: PlanId, console: ConsoleDep) -> dict[str, Any]:
     return plan_out(console.get_plan(plan_id))
 
 
 @router.get(
     "/{plan_id}/commands",
-    response_class=PlainTextResponse,
-    responses={**NOT_FOUND, 200: {"content": {"text/plain": {}}}},
+    response_class=Response,
+    responses={
+        **NOT_FOUND,
+        200: {"content": {"text/plain": {}}},
+        409: {"model": ErrorOut, "description": "planned for another configuration"},
+    },
     dependencies=PROTECTED_LINK,
 )
-def get_commands(plan_id: int, console: ConsoleDep) -> str:
+def get_commands(plan_id: PlanId, console: ConsoleDep) -> Response:
     """The command stream, one command a line: ``due_s<TAB>text`` (G lines marked ``go``)."""
     plan = console.plan_object(console.get_plan(plan_id))
     lines = [f"{c.due:.6f}\t{c.text}" + ("\tgo" if c.go else "") for c in plan.commands]
-    return "\n".join(lines) + "\n"
+    return PlainTextResponse("\n".join(lines) + "\n")
 
 
 @router.post(
@@ -79,8 +86,9 @@ def get_commands(plan_id: int, console: ConsoleDep) -> str:
     responses={
         **NOT_FOUND,
         409: {"model": ErrorOut, "description": "a run is active, not homed, or a fault stands"},
+        422: {"model": ErrorOut, "description": "the plan cannot be planned again"},
     },
 )
-def execute(plan_id: int, console: ConsoleDep) -> dict[str, Any]:
+def execute(plan_id: PlanId, console: ConsoleDep) -> dict[str, Any]:
     """Start a run; the worker first brings the legs to the plan's start if they are elsewhere."""
     return console.run_dict(console.execute(plan_id))

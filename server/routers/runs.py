@@ -7,14 +7,17 @@ import io
 import math
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Path, Query
 from fastapi.responses import Response
 
-from ..schemas import ErrorOut, RunDetail, RunOut
+from ..schemas import MAX_ID, ErrorOut, RunDetail, RunOut
 from ..store import Samples
-from .deps import PROTECTED, PROTECTED_LINK, ConsoleDep
+from .deps import ERRORS, PROTECTED, PROTECTED_LINK, ConsoleDep
 
-router = APIRouter(prefix="/api/runs", tags=["runs"])
+#: Ids are SQLite integers: anything larger cannot exist.
+RunId = Annotated[int, Path(ge=1, le=MAX_ID)]
+
+router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
 NOT_FOUND = {404: {"model": ErrorOut, "description": "no such run"}}
 
 
@@ -37,7 +40,7 @@ def list_runs(
     console: ConsoleDep,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
-    plan_id: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+    plan_id: Annotated[int | None, Query(ge=1, le=MAX_ID)] = None,
 ) -> list[dict[str, Any]]:
     """Newest first, without samples."""
     runs = console.store.list_runs(limit=limit, offset=offset, plan_id=plan_id)
@@ -45,7 +48,7 @@ def list_runs(
 
 
 @router.get("/{run_id}", response_model=RunDetail, responses=NOT_FOUND, dependencies=PROTECTED)
-def get_run(run_id: int, console: ConsoleDep) -> dict[str, Any]:
+def get_run(run_id: RunId, console: ConsoleDep) -> dict[str, Any]:
     """State, progress, fault, tracking errors and every actual sample so far."""
     run = console.get_run(run_id)
     out = console.run_dict(run)
@@ -60,7 +63,7 @@ def get_run(run_id: int, console: ConsoleDep) -> dict[str, Any]:
     responses={**NOT_FOUND, 200: {"content": {"text/csv": {}}}},
     dependencies=PROTECTED_LINK,
 )
-def samples_csv(run_id: int, console: ConsoleDep) -> Response:
+def samples_csv(run_id: RunId, console: ConsoleDep) -> Response:
     """t (plan time, s), steps and lengths per leg, the gripper point by FK."""
     console.get_run(run_id)
     samples = console.store.samples(run_id)

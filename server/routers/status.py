@@ -7,9 +7,9 @@ from typing import Any
 from fastapi import APIRouter
 
 from ..schemas import StatusOut
-from .deps import PROTECTED, ConsoleDep
+from .deps import ERRORS, PROTECTED, ConsoleDep
 
-router = APIRouter(tags=["status"], dependencies=PROTECTED)
+router = APIRouter(tags=["status"], dependencies=PROTECTED, responses=ERRORS)
 
 
 @router.get("/api/status", response_model=StatusOut)
