@@ -134,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .serve import register_serve_command
 
     register_serve_command(sub)
+    from .emulator import register_emulator_command
+
+    register_emulator_command(sub)
     for register in _EXTRA_COMMANDS:
         register(sub)
     return parser
