@@ -19,6 +19,7 @@ chain has one pending event per unit and never polls.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 import re
@@ -86,6 +87,7 @@ class Command:
         return self.name in IMMEDIATE or (self.name in REPORTABLE and not self.value)
 
 
+@functools.lru_cache(maxsize=4096)
 def parse_command(token: str) -> Command | None:
     """A token (text between delimiters) as a command, or None if unknown or malformed.
 
@@ -850,6 +852,7 @@ class Chain:
                     best, source = te, unit
             if self._delayed and self._delayed[0][0] < best:
                 best, source = self._delayed[0][0], "delayed"
+            others = best
             if self._rx and self._rx[0][0] < best:
                 best, source = self._rx[0][0], "rx"
             if best > t:
@@ -864,8 +867,25 @@ class Chain:
                 _, _, address, data = heapq.heappop(self._delayed)
                 self._deliver(self.units[address - 1], data, best)
             else:
-                self._take(self._rx.popleft()[1], best)
+                self._take_run(t, others)
         self.now = max(self.now, t)
+
+    def _take_run(self, t: float, others: float) -> None:
+        """Take the characters due by t and before ``others`` (the next other event), up to
+        and including the first delimiter.
+
+        Only a delimiter can change a unit (it ends a command), so the other events need not be
+        looked at again between the characters of a token.
+        """
+        while self._rx:
+            at, char = self._rx[0]
+            if at > t or at >= others:
+                return
+            self._rx.popleft()
+            self.now = max(self.now, at)
+            self._take(char, at)
+            if char in DELIMITERS:
+                return
 
     # -- faults and inspection ----------------------------------------------------------------
 
