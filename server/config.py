@@ -20,7 +20,7 @@ class SerialConfig:
 
     port: str = ""
     baud: int = 9600
-    reply_timeout_s: float = 0.5
+    reply_timeout_s: float = 0.25
     lookahead_s: float = 1.0
 
     @classmethod
