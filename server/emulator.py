@@ -9,8 +9,9 @@ One thread owns everything: a selector loop over the pty master, the control soc
 wake-up socket advances :class:`~server.emulator_chain.Chain` to the emulated clock (K× wall
 time) and writes what the chain delivers when it is due. It sleeps until the next due event, so
 an idle emulator uses no CPU. When no host has the port open, reading the master fails with EIO
-(and the fd polls as hung up), so the master leaves the selector and is probed every 20 ms of
-wall time until a host opens the port again.
+(and the fd polls as hung up), so the master leaves the selector until a host opens the port
+again: inotify's ``IN_OPEN`` on the slave device wakes the loop at once (a probe every 250 ms is a
+safety net; every 20 ms where inotify is unavailable).
 
 :class:`EmulatorProcess` starts the emulator as a subprocess for the server and for tests.
 """
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import errno
 import json
 import math
@@ -39,7 +41,9 @@ from typing import Any
 from .config import BAUD_RATES, ConsoleConfig
 from .emulator_chain import Chain
 
-PROBE_INTERVAL_S = 0.02  # wall seconds between checks for a host reopening the port
+PROBE_INTERVAL_S = 0.02  # wall seconds between checks for a host opening the port …
+WATCHED_PROBE_INTERVAL_S = 0.25  # … and only as a safety net when inotify reports opens
+IN_OPEN = 0x20  # <sys/inotify.h>
 RX_BACKLOG_LIMIT = 4096  # stop reading the master beyond this: the host's writes then block
 READ_CHUNK = 4096
 MAX_CONTROL_LINE = 65536
@@ -99,6 +103,29 @@ def _replace_symlink(target: str, link: Path) -> None:
     os.replace(temporary, link)
 
 
+class OpenWatch:
+    """inotify ``IN_OPEN`` on the slave device: a host opening the port wakes the loop at once,
+    so its first characters are read without waiting for a probe."""
+
+    def __init__(self, device: str):
+        libc = ctypes.CDLL(None, use_errno=True)
+        self.fd: int = libc.inotify_init1(os.O_NONBLOCK | os.O_CLOEXEC)
+        if self.fd < 0:
+            raise OSError(ctypes.get_errno(), "inotify_init1 failed")
+        if libc.inotify_add_watch(self.fd, os.fsencode(device), IN_OPEN) < 0:
+            error = ctypes.get_errno()
+            os.close(self.fd)
+            raise OSError(error, f"inotify_add_watch({device}) failed")
+
+    def drain(self) -> None:
+        with contextlib.suppress(BlockingIOError):
+            while os.read(self.fd, 4096):
+                pass
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
 class PseudoTerminal:
     """A pty whose slave device is reachable at ``link``. Only the master stays open here."""
 
@@ -111,13 +138,22 @@ class PseudoTerminal:
         finally:
             os.close(slave)
         os.set_blocking(self.master, False)
+        self.watch: OpenWatch | None = None
+        with contextlib.suppress(OSError, AttributeError):  # no inotify: probing alone
+            self.watch = OpenWatch(self.device)
         try:
             _replace_symlink(self.device, link)
         except OSError:
-            os.close(self.master)
+            self.close()
             raise
 
+    @property
+    def probe_interval(self) -> float:
+        return PROBE_INTERVAL_S if self.watch is None else WATCHED_PROBE_INTERVAL_S
+
     def close(self) -> None:
+        if self.watch is not None:
+            self.watch.close()
         os.close(self.master)
         with contextlib.suppress(OSError):
             if os.readlink(self.link) == self.device:
@@ -286,13 +322,13 @@ class Emulator:
         signal.set_wakeup_fd(self._wake_w.fileno())
         for sig in (signal.SIGTERM, signal.SIGINT):
             self._old_handlers[sig] = signal.signal(sig, self._on_signal)
-        self.pty = PseudoTerminal(self.options.link, self.options.baud)
+        pty = self._install_pty()
         self.control = ControlServer(self.options.control, self.selector, self.handle_request)
         return {
             "link": os.fspath(self.options.link),
             "control": os.fspath(self.options.control),
             "pid": os.getpid(),
-            "device": self.pty.device,
+            "device": pty.device,
             "baud": self.options.baud,
             "time_scale": self.options.time_scale,
         }
@@ -326,7 +362,7 @@ class Emulator:
             if self.reappear_at is not None and now >= self.reappear_at:
                 self._reappear()
             if self.pty is not None and not self.host_open and time.monotonic() >= self._next_probe:
-                self._next_probe = time.monotonic() + PROBE_INTERVAL_S
+                self._next_probe = time.monotonic() + self.pty.probe_interval
                 self._read_master(0)
             self._update_reading()
             for key, mask in self.selector.select(self._timeout()):
@@ -377,7 +413,9 @@ class Emulator:
             self.selector.unregister(self.pty.master)
         self._reading = False
         self.host_open = False
-        self._next_probe = time.monotonic() + PROBE_INTERVAL_S
+        self._next_probe = time.monotonic() + (
+            PROBE_INTERVAL_S if self.pty is None else self.pty.probe_interval
+        )
 
     def _deliver(self, now: float) -> None:
         data = self.chain.take_output(now)
@@ -392,11 +430,27 @@ class Emulator:
                 raise
             self._host_closed()
 
+    def _install_pty(self) -> PseudoTerminal:
+        pty = self.pty = PseudoTerminal(self.options.link, self.options.baud)
+        self.host_open = False
+        self._next_probe = time.monotonic()
+        if pty.watch is not None:
+            self.selector.register(pty.watch.fd, selectors.EVENT_READ, self._host_opened)
+        return pty
+
+    def _host_opened(self, mask: int) -> None:
+        assert self.pty is not None and self.pty.watch is not None
+        self.pty.watch.drain()
+        if not self.host_open:
+            self._read_master(0)
+
     def _forget_pty(self) -> None:
         if self.pty is None:
             return
         if self._reading:
             self.selector.unregister(self.pty.master)
+        if self.pty.watch is not None:
+            self.selector.unregister(self.pty.watch.fd)
         self._reading = False
         self.host_open = False
         self.pty.close()
@@ -412,8 +466,7 @@ class Emulator:
     def _reappear(self) -> None:
         self.reappear_at = None
         self.chain.line_reset(self.clock.now())
-        self.pty = PseudoTerminal(self.options.link, self.options.baud)
-        self._next_probe = time.monotonic()
+        self._install_pty()
 
     # -- the control channel ------------------------------------------------------------------
 

@@ -47,6 +47,7 @@ MAX_BUFFERED = 1000  # commands a unit's buffer holds; more are ignored
 MAX_HISTORY = 64  # segments of the current/last move kept for ``state``
 DISTANCE_RANGE = 2_147_483_648  # D: ±2,147,483,648 steps (PROTOCOL.md)
 STEP_TOLERANCE = 1e-6  # the tolerance of whole_steps: a switch at an exact step is reached there
+TIME_RESOLUTION = 1e-10  # s: switch crossings are located to this (far below a step's time)
 
 #: Immediate commands (PROTOCOL.md "The subset"): acted on when their delimiter arrives.
 IMMEDIATE = frozenset({"S", "K", "R", "RA", "W3", "E", "F", "Z"})
@@ -264,9 +265,9 @@ class Motion:
             rest = need - d * self.travel(self.seg_end)
             return self.seg_end + rest / (abs(self.profile.v1) * self.steps_per_rev)
         lo, hi = 0.0, span
-        for _ in range(200):  # bounded; 64 halvings exhaust a double
+        for _ in range(100):  # bounded; ~40 halvings reach TIME_RESOLUTION
             mid = 0.5 * (lo + hi)
-            if mid in (lo, hi):
+            if hi - lo <= TIME_RESOLUTION or mid in (lo, hi):
                 break
             if short(mid):
                 lo = mid

@@ -119,10 +119,16 @@ def test_host_may_close_and_reopen_and_idle_costs_no_cpu(emulator: Emulator) -> 
         fields = Path(f"/proc/{emulator.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
-    for _ in range(3):
+    first_echo = []
+    for _ in range(5):
         host = SerialHost(emulator.link)
-        assert host.query("1R") == "*R"
+        start = time.monotonic()
+        host.serial.write(b"1R ")
+        assert host.read_exact(6) == b"1R *R\r"
+        first_echo.append(time.monotonic() - start)
         host.close()
+    # An open wakes the emulator (inotify): the first characters are not left waiting for a probe.
+    assert sorted(first_echo)[2] < 0.02, first_echo
     before = cpu_seconds()
     time.sleep(0.5)  # a measurement window, not a synchronisation
     idle_closed = cpu_seconds() - before
