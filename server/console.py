@@ -134,9 +134,8 @@ class ConsoleRules:
 
     @property
     def moving(self) -> bool:
-        return (
-            self.run_id is not None or self.homing or self.worker_state in ("executing", "stopping")
-        )
+        busy = self.worker_state in ("executing", "stopping", "homing")
+        return self.run_id is not None or self.homing or busy
 
     # refusals
 

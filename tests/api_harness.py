@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 from websockets.sync.client import ClientConnection, connect
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -136,11 +137,26 @@ class ServerProcess:
             self.children.add(int(emulator))
 
     def wait_status(
-        self, predicate: Callable[[dict[str, Any]], bool], timeout: float = 30.0
+        self,
+        predicate: Callable[[dict[str, Any]], bool],
+        timeout: float = 30.0,
+        *,
+        fail: Callable[[dict[str, Any]], bool] | None = None,
     ) -> dict[str, Any]:
-        """Follow the event stream until the status satisfies ``predicate``."""
+        """Follow the event stream until the status satisfies ``predicate``.
+
+        ``fail``: a status that means the wait is hopeless (raises at once with it).
+        """
+
+        def done(status: dict[str, Any]) -> bool:
+            if predicate(status):
+                return True
+            if fail is not None and fail(status):
+                raise AssertionError(f"gave up waiting: {status['state']}: {status['fault']}")
+            return False
+
         status = self.status()
-        if predicate(status):
+        if done(status):
             return status
         deadline = time.monotonic() + timeout
         with self.events() as ws:
@@ -148,7 +164,7 @@ class ServerProcess:
                 if message.get("type") == "state":
                     status = {k: v for k, v in message.items() if k != "type"}
                     self._remember_children(status)
-                    if predicate(status):
+                    if done(status):
                         return status
         raise TimeoutError(f"status never matched within {timeout} s; last: {status}")
 
@@ -163,9 +179,15 @@ class ServerProcess:
             status = c.get("/api/status").json()
             if status["state"] in ("fault", "estopped"):
                 c.post("/api/reset").raise_for_status()
-            if not self.status()["homed"]:
-                c.post("/api/home", json={"mode": "switches"}).raise_for_status()
-        return self.wait_status(lambda s: s["state"] == "idle", timeout)
+                status = self.wait_status(
+                    lambda s: s["state"] not in ("fault", "estopped"), timeout
+                )
+            if status["state"] == "idle":
+                return status
+            c.post("/api/home", json={"mode": "switches"}).raise_for_status()
+        return self.wait_status(
+            lambda s: s["state"] == "idle", timeout, fail=lambda s: s["fault"] is not None
+        )
 
     # -- stopping ---------------------------------------------------------------------------
 
@@ -238,6 +260,29 @@ def iter_events(ws: ClientConnection, deadline: float) -> Iterator[dict[str, Any
         yield json.loads(text)
 
 
+def execute_and_follow(
+    server: ServerProcess, plan_id: int, timeout: float = 90.0
+) -> tuple[dict[str, Any], list[tuple[float, dict[str, Any]]]]:
+    """Subscribe, execute ``plan_id``, follow its run to the end.
+
+    Returns the final run message and every message with the monotonic time it arrived.
+    """
+    deadline = time.monotonic() + timeout
+    seen: list[tuple[float, dict[str, Any]]] = []
+    with server.events() as ws:
+        ws.recv(timeout=10)  # the opening state: subscribed from here on
+        with server.client() as c:
+            response = c.post(f"/api/plans/{plan_id}/execute")
+        assert response.status_code == 202, response.text
+        run_id = response.json()["id"]
+        for message in iter_events(ws, deadline):
+            seen.append((time.monotonic(), message))
+            run = message.get("run") if message.get("type") == "run" else None
+            if run and run["id"] == run_id and run["state"] not in ("running", "stopping"):
+                return run, seen
+    raise TimeoutError(f"run {run_id} did not end within {timeout} s")
+
+
 def follow_run(
     server: ServerProcess, run_id: int, timeout: float = 60.0
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
@@ -256,3 +301,17 @@ def follow_run(
             if run and run["id"] == run_id and run["state"] not in ("running", "stopping"):
                 return run, seen
     raise TimeoutError(f"run {run_id} did not end within {timeout} s")
+
+
+def server_fixture(name: str, **options: Any) -> Any:
+    """A module-scoped fixture: one ``stewart serve`` for the module's tests, stopped after."""
+
+    @pytest.fixture(scope="module")
+    def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
+        process = ServerProcess(tmp_path_factory.mktemp(name), **options).start()
+        try:
+            yield process
+        finally:
+            process.stop()
+
+    return server

@@ -6,13 +6,12 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
-from api_harness import ROOT, TOKEN, ServerProcess
+from api_harness import ROOT, TOKEN, ServerProcess, server_fixture
 from websockets.exceptions import InvalidStatus
 
 from server.auth import MIN_TOKEN_LENGTH, is_loopback, resolve_token
@@ -20,13 +19,7 @@ from server.auth import MIN_TOKEN_LENGTH, is_loopback, resolve_token
 pytestmark = pytest.mark.integration
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    process = ServerProcess(tmp_path_factory.mktemp("auth")).start()
-    try:
-        yield process
-    finally:
-        process.stop()
+server = server_fixture("auth")
 
 
 def _operations(schema: dict[str, Any]) -> list[tuple[str, str]]:

@@ -8,12 +8,11 @@ fast. The websocket is not in the schema: test_api_runs.py covers it.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
 import schemathesis
-from api_harness import TOKEN, ServerProcess
+from api_harness import TOKEN, ServerProcess, server_fixture
 from hypothesis import HealthCheck, given, settings
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
@@ -48,13 +47,7 @@ def _operations() -> list[tuple[str, str]]:
     return sorted((method.upper(), path) for path, item in paths.items() for method in item)
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    process = ServerProcess(tmp_path_factory.mktemp("schema")).start()
-    try:
-        yield process
-    finally:
-        process.stop()
+server = server_fixture("schema")
 
 
 @pytest.fixture(scope="module")

@@ -39,6 +39,30 @@ def test_unhomed_may_home_but_not_execute() -> None:
     rules.check_execute()
 
 
+def test_homing_follows_the_worker_and_ends_even_without_success() -> None:
+    rules = ConsoleRules()
+    rules.on_worker_state("unhomed", homed=False)
+    rules.begin_homing()
+    # A state sent before the worker took the request does not end the homing.
+    rules.on_worker_state("unhomed", homed=False)
+    assert (rules.state, rules.homing) == ("executing", True)
+    rules.on_worker_state("homing", homed=False)
+    assert rules.state == "executing"
+    rules.on_worker_state("unhomed", homed=False)
+    assert (rules.state, rules.homing) == ("unhomed", False)
+    rules.begin_homing()
+    rules.end_homing()  # the worker refused the command
+    assert rules.state == "unhomed"
+
+
+def test_a_worker_homing_on_its_own_is_motion() -> None:
+    rules = homed_idle()
+    rules.on_worker_state("homing", homed=False)
+    assert rules.state == "executing" and rules.moving
+    with pytest.raises(Conflict, match="reports 'homing'"):
+        rules.check_configure()
+
+
 def test_one_run_at_a_time() -> None:
     rules = homed_idle()
     rules.begin_run(7)
@@ -126,9 +150,11 @@ _STEPS = st.sampled_from(
         ("worker", "stopping", True),
         ("worker", "estopped", False),
         ("worker", "fault", False),
+        ("worker", "homing", False),
         ("begin_run",),
         ("end_run",),
         ("begin_homing",),
+        ("end_homing",),
         ("stop",),
         ("estop",),
         ("fault",),
@@ -154,6 +180,8 @@ def test_every_sequence_keeps_the_invariants(steps: list[tuple[object, ...]]) ->
                 rules.end_run()
             elif name == "begin_homing":
                 rules.begin_homing()
+            elif name == "end_homing":
+                rules.end_homing()
             elif name == "stop":
                 rules.request_stop()
             elif name == "estop":

@@ -1,0 +1,66 @@
+"""Kill -9 the server mid-run: after a restart on the same database the run is ``interrupted``
+and its samples are there; nothing the killed server started is left running."""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from pathlib import Path
+
+import pytest
+from api_harness import ServerProcess, iter_events, pid_alive
+
+pytestmark = pytest.mark.integration
+
+
+def test_a_run_cut_off_by_a_kill_is_interrupted_with_its_samples(tmp_path: Path) -> None:
+    db = tmp_path / "console.sqlite3"
+    (tmp_path / "first").mkdir()
+    (tmp_path / "second").mkdir()
+    first = ServerProcess(tmp_path / "first", db=db, time_scale=5.0).start()
+    try:
+        first.homed()
+        with first.client(timeout=60) as c:
+            plan = c.post("/api/plans", json={"case": "spiral"}).json()
+        with first.events() as ws:
+            ws.recv(timeout=10)
+            with first.client() as c:
+                run = c.post(f"/api/plans/{plan['id']}/execute").json()
+            stored = 0
+            deadline = time.monotonic() + 60
+            for message in iter_events(ws, deadline):
+                if message["type"] == "run" and message["run"]["state"] != "running":
+                    pytest.fail(f"the run ended before the kill: {message['run']}")
+                if message["type"] != "sample":
+                    continue
+                with first.client() as c:
+                    stored = c.get(f"/api/runs/{run['id']}").json()["sample_count"]
+                if stored >= 3:
+                    break
+        assert stored >= 3, "the run never stored samples"
+        children = set(first.children)
+        first.kill()
+    finally:
+        first.stop()
+    for pid in children:
+        assert not pid_alive(pid), f"pid {pid} outlived the killed server"
+
+    second = ServerProcess(tmp_path / "second", db=db).start()
+    try:
+        with second.client() as c:
+            after = c.get(f"/api/runs/{run['id']}").json()
+            text = c.get(f"/api/runs/{run['id']}/samples.csv").text
+            status = c.get("/api/status").json()
+            faults = [line["text"] for line in c.get("/api/log", params={"kind": "fault"}).json()]
+    finally:
+        second.stop()
+    assert after["state"] == "interrupted"
+    assert after["fault"]["reason"] == "interrupted"
+    assert after["sample_count"] >= stored
+    assert len(after["samples"]["t"]) == after["sample_count"]
+    assert len(list(csv.reader(io.StringIO(text)))) - 1 == after["sample_count"]
+    # Errors of the part that ran are computed from the samples that survived.
+    assert after["errors"]["samples"] > 0
+    assert status["run"] is None and status["homed"] is False
+    assert f"run {run['id']} interrupted by a console restart" in faults
