@@ -264,6 +264,24 @@ class ControlServer:
             self.path.unlink()
 
 
+@dataclass
+class Lateness:
+    """How late (wall time) characters reached the host against their modelled time: the
+    emulator's own scheduling delay, to tell it apart from a slow host."""
+
+    writes: int = 0
+    max_s: float = 0.0
+    over_5ms: int = 0
+
+    def add(self, late: float) -> None:
+        self.writes += 1
+        self.max_s = max(self.max_s, late)
+        self.over_5ms += late > 0.005
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"writes": self.writes, "max_ms": self.max_s * 1e3, "over_5ms": self.over_5ms}
+
+
 @dataclass(frozen=True)
 class EmulatorOptions:
     """What ``stewart emulator`` is started with (docs/emulator.md "Process and devices")."""
@@ -311,6 +329,7 @@ class Emulator:
         self._stop = False
         self._wake_r, self._wake_w = socket.socketpair()
         self._old_handlers: dict[int, Any] = {}
+        self.lateness = Lateness()
 
     # -- lifetime -----------------------------------------------------------------------------
 
@@ -418,9 +437,11 @@ class Emulator:
         )
 
     def _deliver(self, now: float) -> None:
+        due = self.chain.next_output_time()
         data = self.chain.take_output(now)
         if not data or self.pty is None or not self.host_open:
             return  # nobody listening: the characters are lost, as on a real line
+        self.lateness.add((now - due) / self.clock.scale)
         try:
             os.write(self.pty.master, data)  # a host that does not read loses what overflows
         except BlockingIOError:
@@ -523,6 +544,7 @@ class Emulator:
             "reappears_at": self.reappear_at,
             "time_scale": self.options.time_scale,
             "baud": self.options.baud,
+            "lateness": self.lateness.to_dict(),
         }
 
 

@@ -519,6 +519,7 @@ def test_control_errors_and_state(emulator: Emulator) -> None:
     state = replies[-1]
     assert state["time"] > 0 and not state["vanished"] and state["baud"] == 9600
     assert state["time_scale"] == TIME_SCALE
+    assert set(state["lateness"]) == {"writes", "max_ms", "over_5ms"}
     unit = state["units"][0]
     for key in ("mode", "A", "V", "position", "velocity", "busy", "limits", "length"):
         assert key in unit
