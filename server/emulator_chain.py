@@ -520,7 +520,11 @@ class Unit:
         s = self.settings
         if s.mode == "MN":
             steps = s.distance - self.counter(t) if s.absolute else s.distance
-            if steps == 0 or s.velocity == 0.0:
+            if steps == 0:
+                self._start(t, "preset", 1)  # a move of no steps: W3 starts again from 0
+                self._finish(t, 0)
+                return
+            if s.velocity == 0.0:
                 return
             m = self._start(t, "preset", _sign(steps))
             m.set_segment(t, PresetProfile(steps / self.spr, s.accel, s.velocity), target=steps)

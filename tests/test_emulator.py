@@ -225,6 +225,7 @@ def test_r_and_w3_while_moving_and_at_rest(emulator: Emulator, host: SerialHost)
     assert host.exchange("1D-2500 1G 1CR ", 1) == [""]  # CR: a carriage return when reached
     assert host.query("1W3") == "*FFFFF63C"  # −2500, 32-bit two's complement
     assert host.query("1PR") == pr(stopped - 2500)
+    assert host.exchange("1D0 1G 1W3 1PR ", 2) == [w3(0), pr(stopped - 2500)]  # a move of 0
 
 
 def test_buffered_commands_wait_for_the_move(host: SerialHost) -> None:
