@@ -385,7 +385,10 @@ class Emulator:
                 self._read_master(0)
             self._update_reading()
             for key, mask in self.selector.select(self._timeout()):
-                key.data(mask)
+                # An earlier callback of this batch may have closed this fd (vanish, a dropped
+                # connection) or a new one may reuse its number: only current keys run.
+                if self.selector.get_map().get(key.fd) is key:
+                    key.data(mask)
 
     def _timeout(self) -> float | None:
         due = min(self.chain.next_event_time(), self.chain.next_output_time())
@@ -409,7 +412,8 @@ class Emulator:
         self._reading = want
 
     def _read_master(self, mask: int) -> None:
-        assert self.pty is not None
+        if self.pty is None:
+            return
         try:
             data = os.read(self.pty.master, READ_CHUNK)
         except BlockingIOError:
