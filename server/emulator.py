@@ -506,26 +506,26 @@ class Emulator:
         elif op == "garble":
             faults.garble = _count(request)
         elif op == "mute":
-            unit = self.chain.unit(request.get("unit"))  # type: ignore[arg-type]
+            unit = self.chain.unit(request.get("unit"))
             on = request.get("on", True)
             if not isinstance(on, bool):
                 raise ValueError("on must be true or false")
             (faults.mute.add if on else faults.mute.discard)(unit.address)
         elif op == "slow":
-            unit = self.chain.unit(request.get("unit"))  # type: ignore[arg-type]
+            unit = self.chain.unit(request.get("unit"))
             delay = _number(request, "delay", 0.0, 3600.0)
             if delay > 0.0:
                 faults.slow[unit.address] = delay
             else:
                 faults.slow.pop(unit.address, None)
         elif op == "trip":
-            unit = self.chain.unit(request.get("unit"))  # type: ignore[arg-type]
+            unit = self.chain.unit(request.get("unit"))
             direction = request.get("direction")
             if direction not in ("+", "-"):
                 raise ValueError('direction must be "+" or "-"')
             unit.trip(now, 1 if direction == "+" else -1)
         elif op == "reset":
-            self.chain.unit(request.get("unit")).reset(now)  # type: ignore[arg-type]
+            self.chain.unit(request.get("unit")).reset(now)
         elif op == "vanish":
             self.vanish(_number(request, "seconds", 0.0, 3600.0))
         elif op == "clear":

@@ -471,8 +471,10 @@ class Unit:
     def _buffered(self, command: Command, t: float) -> None:
         s, name, value = self.settings, command.name, command.value
         indexer = self.chain.indexer
-        if name in ("MN", "MC"):
-            s.mode = name  # type: ignore[assignment]
+        if name == "MN":
+            s.mode = "MN"
+        elif name == "MC":
+            s.mode = "MC"
         elif name == "A":
             accel = indexer.quantize(float(value))
             if indexer.accel_in_range(accel):
@@ -894,7 +896,8 @@ class Chain:
 
     # -- faults and inspection ----------------------------------------------------------------
 
-    def unit(self, address: int) -> Unit:
+    def unit(self, address: object) -> Unit:
+        """The unit at ``address`` as a control request gives it (validated: an int 1–6)."""
         if isinstance(address, bool) or not isinstance(address, int) or not 1 <= address <= 6:
             raise ValueError(f"unit must be 1–6, got {address!r}")
         return self.units[address - 1]
