@@ -459,16 +459,14 @@ class Scene:
     def _build(self) -> None:
         server = self.server
         g = self.geometry
-        server.gui.configure_theme(
-            dark_mode=True,
-            control_layout="collapsible",
-            show_logo=False,
-            show_share_button=False,
-        )
+        server.gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False)
+        # The page has the controls; the viewer's own panel would only cover the view.
+        server.gui.main_panel.minimize()
         server.scene.set_up_direction("+z")
         reach = 1.6 * g.base_radius
-        server.initial_camera.position = (1.5 * reach, -1.9 * reach, 1.4 * reach)
-        server.initial_camera.look_at = (0.0, 0.0, 0.5 * g.home[2])
+        # From the front right and above, close enough that the platform fills the view.
+        server.initial_camera.position = (0.9 * reach, -1.2 * reach, 0.9 * reach)
+        server.initial_camera.look_at = (0.0, 0.0, 0.55 * g.home[2])
         size = 2.0 * math.ceil(reach / 10.0) * 10.0
         self.grid = server.scene.add_grid(
             "/grid",
@@ -727,6 +725,8 @@ class Scene:
             text = f"run {run_id} · t = {t:.1f} s" if t >= 0 else f"run {run_id} · to the start"
         elif mode == "preview" and self._preview is not None:
             text = f"preview of plan {self._preview.plan_id} ({self._preview.duration:.1f} s)"
+        elif self._shown_plan is not None:
+            text = f"plan {self._shown_plan}"
         else:
             text = "no plan"
         if text != self._label_text:
