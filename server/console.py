@@ -22,7 +22,7 @@ import queue
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
@@ -52,8 +52,12 @@ OUTCOMES = {
 RESTART_BACKOFF_S = (0.0, 0.5, 1.0, 2.0, 5.0)
 #: How often the event thread writes buffered samples and log lines.
 FLUSH_INTERVAL_S = 0.1
-#: Progress reaches subscribers at least this often while a run is active.
-PROGRESS_INTERVAL_S = 0.1
+#: Progress reaches subscribers this often while a run is active (the promise is ≥ 10 a second;
+#: the event thread's 50 ms wait for the worker can stretch an interval, hence 20).
+PROGRESS_INTERVAL_S = 0.05
+#: Requests computing at once (planning, big kinematics batches, run errors). More would only
+#: queue on the GIL, and the event loop — status, emergency stop — would wait behind them.
+COMPUTE_SLOTS = 2
 #: Link statistics reach subscribers at most this often.
 STATS_INTERVAL_S = 0.5
 
@@ -468,6 +472,7 @@ class Console:
         self._run: ActiveRun | None = None
         self._plans: OrderedDict[int, Plan] = OrderedDict()
         self._plan_cache_size = plan_cache_size
+        self._compute = threading.BoundedSemaphore(COMPUTE_SLOTS)
         self._steps: list[int] | None = None
         self._lengths: list[float] | None = None
         self._pose: np.ndarray | None = None
@@ -576,12 +581,23 @@ class Console:
                 "unit": self.config.geometry.unit,
             }
 
+    @contextlib.contextmanager
+    def computing(self) -> Iterator[None]:
+        """Hold one of the :data:`COMPUTE_SLOTS` for CPU-heavy work of a request thread.
+
+        Waiting here releases the GIL, so a burst of heavy requests queues quietly instead of
+        slowing the event loop that answers status and emergency stop.
+        """
+        with self._compute:
+            yield
+
     # -- plans ------------------------------------------------------------------------------
 
     def create_plan(self, request: dict[str, Any], name: str | None = None) -> PlanRecord:
         """Plan, validate, simulate and store; raises :class:`PlanningError` when refused."""
         config = self.config
-        planned = self.planning.plan(request, config)
+        with self.computing():
+            planned = self.planning.plan(request, config)
         record = self.store.add_plan(
             name=name,
             request=planned.request,
@@ -624,7 +640,8 @@ class Console:
                 f"plan {record.id} was made for another configuration; plan it again "
                 "(POST /api/plans with the same request)"
             )
-        planned = self.planning.plan(record.request, self.config)
+        with self.computing():
+            planned = self.planning.plan(record.request, self.config)
         stored = record.detail.get("final_steps")
         if stored is not None and list(planned.plan.final_steps) != list(stored):
             raise Conflict(f"plan {record.id} no longer plans the same way; plan it again")
@@ -650,9 +667,8 @@ class Console:
         with self._lock:
             self.rules.check_execute()
             worker = self._require_worker()
-            run = self.store.add_run(
-                plan_id=plan_id, duration_s=plan.duration, expected_steps=list(plan.final_steps)
-            )
+            # Expected and final steps come from the worker at the end: absolute, since home.
+            run = self.store.add_run(plan_id=plan_id, duration_s=plan.duration, expected_steps=None)
             self.rules.begin_run(run.id)
             self._run = ActiveRun(run.id, plan_id, plan.duration)
             worker.send({"op": "execute", "run_id": run.id, "plan": plan})
@@ -846,7 +862,8 @@ class Console:
         if len(samples) == 0:
             return None
         try:
-            return self.planning.run_errors(record, self.config, samples.t, samples.lengths)
+            with self.computing():
+                return self.planning.run_errors(record, self.config, samples.t, samples.lengths)
         except Exception as exc:  # a run's record must be written regardless
             log.error("tracking errors of run %d: %s", run_id, exc)
             return None

@@ -263,8 +263,8 @@ class RunOut(Out):
     progress: float
     fault: FaultOut | None
     errors: Errors | None
-    final_steps: list[int] | None
-    expected_steps: list[int] | None
+    final_steps: list[int] | None = Field(description="each unit's PR at the end (since home)")
+    expected_steps: list[int] | None = Field(description="where the plan puts them (since home)")
     sample_count: int
 
 

@@ -41,8 +41,10 @@ class ServerProcess:
         db: Path | None = None,
         extra_args: tuple[str, ...] = (),
         env: dict[str, str] | None = None,
+        home_mode: str = "switches",
     ) -> None:
         self.workdir = workdir
+        self.home_mode = home_mode
         self.token = token
         self.time_scale = time_scale
         self.db = db or workdir / "console.sqlite3"
@@ -184,7 +186,7 @@ class ServerProcess:
                 )
             if status["state"] == "idle":
                 return status
-            c.post("/api/home", json={"mode": "switches"}).raise_for_status()
+            c.post("/api/home", json={"mode": self.home_mode}).raise_for_status()
         return self.wait_status(
             lambda s: s["state"] == "idle", timeout, fail=lambda s: s["fault"] is not None
         )

@@ -40,11 +40,12 @@ def inverse(body: InverseRequest, console: ConsoleDep) -> dict[str, Any]:
     """Leg lengths and limit violations (stroke, joint cone) of payload or gripper poses."""
     geometry = console.config.geometry
     poses = _radians(body.poses)
-    if body.frame == "gripper":
-        poses = gripper_to_payload(geometry, poses)
-    lengths = inverse_kinematics(geometry, poses)
-    report = check_limits(geometry, poses)
-    violations = report.violations(MAX_VIOLATIONS + 1)
+    with console.computing():
+        if body.frame == "gripper":
+            poses = gripper_to_payload(geometry, poses)
+        lengths = inverse_kinematics(geometry, poses)
+        report = check_limits(geometry, poses)
+        violations = report.violations(MAX_VIOLATIONS + 1)
     return {
         "lengths": lengths.tolist(),
         "within_limits": report.within_limits.tolist(),
@@ -61,7 +62,8 @@ def forward(body: ForwardRequest, console: ConsoleDep) -> dict[str, Any]:
     """Payload poses of leg length sets by Newton–Raphson; unconverged items are null."""
     geometry = console.config.geometry
     initial = None if body.initial is None else _radians([body.initial])[0]
-    result = forward_kinematics(geometry, np.array(body.lengths, dtype=float), initial=initial)
+    with console.computing():
+        result = forward_kinematics(geometry, np.array(body.lengths, dtype=float), initial=initial)
     converged = result.converged.tolist()
     return {
         "poses": [
