@@ -686,18 +686,22 @@ class Scene:
         return np.asarray(result.poses[0]) if bool(result.converged[0]) else None
 
     def _draw_trail(self, now: float, trail: list[Any]) -> None:
-        if trail:
-            run = self._shown_run
-            poses = []
-            for run_id, _t, pose, lengths in trail:
-                if run is not None and run_id != run:
-                    continue
-                if pose is None:
-                    pose = self._forward(lengths)
-                if pose is not None:
-                    poses.append(pose)
-            if poses:
-                self.trail.add(payload_to_gripper(self.geometry, np.array(poses))[:, :3])
+        run = self._shown_run
+        mine = [item for item in trail if run is None or item[0] == run]
+        if mine:
+            poses = np.array([np.full(6, np.nan) if p is None else p for _, _, p, _ in mine])
+            missing = np.isnan(poses[:, 0])
+            if missing.any():
+                # One batched solve for the samples that came without a pose, all started
+                # from the pose shown (samples of one frame lie close together).
+                lengths = np.array([item[3] for item, m in zip(mine, missing, strict=True) if m])
+                result = forward_kinematics(self.geometry, lengths, initial=self.live.pose)
+                solved = np.asarray(result.poses, dtype=float)
+                solved[~np.asarray(result.converged, dtype=bool)] = np.nan
+                poses[missing] = solved
+            poses = poses[np.isfinite(poses).all(axis=1)]
+            if len(poses):
+                self.trail.add(payload_to_gripper(self.geometry, poses)[:, :3])
         # 0.9: the loop's own period jitters; a strict test would skip every other chance.
         if now - self._last_trail >= 0.9 / TRAIL_RATE_HZ or self._mode != "live":
             self.trail.draw()
