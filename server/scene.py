@@ -286,6 +286,7 @@ class Rig:
         )
         self.pose = home
         self.lengths = leg_lengths_of(geometry, home)
+        self._shown_colors = np.asarray(self.legs.colors)
 
     def _colors(self, lengths: FloatArray) -> NDArray[np.uint8]:
         colors = stroke_colors(lengths, self.geometry.leg_min, self.geometry.leg_max)
@@ -305,7 +306,11 @@ class Rig:
         self.payload.position = self.pose[:3]
         self.payload.wxyz = wxyz(self.pose)
         self.legs.points = leg_segments(self.geometry, self.pose).astype(np.float32)
-        self.legs.colors = self._colors(self.lengths)
+        colors = self._colors(self.lengths)
+        if not np.array_equal(colors, self._shown_colors):
+            # Colours change slowly: resent only when they do.
+            self.legs.colors = colors
+            self._shown_colors = colors
 
     def set_visible(self, visible: bool) -> None:
         if self.payload.visible != visible:

@@ -26,6 +26,7 @@ const ui = {
   socket: null,
   redrawPending: false,
   stateSeq: 0, // state events seen: an HTTP answer older than the last one is not applied
+  loadingPlan: null,
 };
 
 // -- token and requests ----------------------------------------------------------------------
@@ -449,7 +450,10 @@ const PARAM_LABELS = {
   a_max_rev_s2: "a_max",
   v_max_rev_s: "v_max",
   travel_time_s: "travel time t_t",
-  tolerance: "tolerance",
+  tolerance: "path tolerance",
+  ramp_s: "ramp time",
+  max_segment_s: "longest segment",
+  sample_s: "sample spacing",
 };
 
 function paramUnit(name) {
@@ -464,7 +468,7 @@ function paramUnit(name) {
 function paramSpec(param) {
   const spec = {
     key: param.name,
-    label: PARAM_LABELS[param.name] || param.name.replaceAll("_", " "),
+    label: PARAM_LABELS[param.name] || param.name.replace(/_(rev_s2|rev_s|deg|s)$/, "").replaceAll("_", " "),
     unit: paramUnit(param.name),
     type: param.type,
     optional: param.optional,
@@ -871,7 +875,11 @@ function applyStatus(status) {
   else if (status.state === "disconnected") detail.textContent = "indexers not connected";
   else if (status.gripper) detail.textContent = `gripper at ${num(status.gripper.x, 3)}, ${num(status.gripper.y, 3)}, ${num(status.gripper.z, 3)} ${ui.unit}`;
   else detail.textContent = "";
-  if (status.run) followProgress(status.run);
+  if (status.run) {
+    followProgress(status.run);
+    // A run already under way when the page opened: show the plan it runs.
+    if (!ui.plan || ui.plan.id !== status.run.plan_id) loadPlanOnce(status.run.plan_id);
+  }
   renderMachine();
   updateControls();
 }
@@ -985,9 +993,17 @@ function startFollowing(run) {
   const fresh = !ui.run || ui.run.id !== run.id;
   ui.run = { ...(fresh ? {} : ui.run), ...run };
   if (fresh) resetActual();
-  if (!ui.plan || ui.plan.id !== run.plan_id) loadPlan(run.plan_id);
+  if (!ui.plan || ui.plan.id !== run.plan_id) loadPlanOnce(run.plan_id);
   renderProgress();
   refreshHistory();
+}
+
+function loadPlanOnce(planId) {
+  if (ui.loadingPlan === planId) return;
+  ui.loadingPlan = planId;
+  loadPlan(planId).finally(() => {
+    ui.loadingPlan = null;
+  });
 }
 
 async function loadPlan(planId) {
