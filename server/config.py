@@ -20,7 +20,7 @@ class SerialConfig:
 
     port: str = ""
     baud: int = 9600
-    reply_timeout_s: float = 0.25
+    reply_timeout_s: float = 0.2
     lookahead_s: float = 1.0
 
     @classmethod

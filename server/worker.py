@@ -20,6 +20,7 @@ import contextlib
 import math
 import multiprocessing
 import multiprocessing.connection
+import re
 import signal
 import threading
 import time
@@ -43,6 +44,8 @@ from .line import (
     Reply,
 )
 
+BAD_REPLY = "bad_reply"
+W3_REPLY = re.compile(r"[0-9A-Fa-f]{8}")
 STOP = b"S"
 ESTOP = b"K"
 
@@ -209,9 +212,12 @@ class Worker:
         self._stop_kind: bytes | None = None
         self._shutdown = False
         self._last_stats = 0.0
+        self._strict = False
+        self._connect_error: str | None = None
         geometry = config.geometry
         self.home_lengths = inverse_kinematics(geometry, geometry.home)
         self.step_length = config.indexer.step_length
+        self.steps_per_rev = config.indexer.steps_per_rev
         self.reply_timeout = config.serial.reply_timeout_s
 
     # -- events ----------------------------------------------------------------------------
@@ -364,7 +370,8 @@ class Worker:
             self.port,
             self.config.serial.baud,
             time_scale=self.time_scale,
-            echo_timeout=self.wall(0.15),
+            # Machine time, but never below what a loaded host may take to schedule a read.
+            echo_timeout=max(self.wall(0.15), 0.03),
             on_log=self.log,
         )
         line.open()
@@ -385,22 +392,31 @@ class Worker:
                 self.set_state("disconnected")
             return
         self.line = line
+        self.relaxed_timeouts()
         try:
-            # Whatever the chain was doing while we were away, stop it first.
-            line.send_now("K")
-            line.wait_echo(time.monotonic() + self.wall(0.5) + 1.0)
-            for unit in range(1, 7):
-                self.query(unit, "R")
+            # Whatever the chain was doing while we were away, stop it first, and make sure
+            # every unit answers and is at rest.
+            for attempt in range(3):
+                line.send_now("K")
+                line.wait_echo(time.monotonic() + self.wall(0.5) + 1.0)
+                busy = [u for u in range(1, 7) if self.query(u, "R").startswith(("B", "C"))]
+                if not busy:
+                    break
+                if attempt == 2:
+                    raise Fault("busy", f"unit {busy[0]} stays busy after K", busy[0])
             for unit in range(1, 7):
                 for setup in ("LD0", f"MR{self.config.indexer.steps_per_rev}", "MPI"):
                     line.send(f"{unit}{setup}")
             line.wait_echo(time.monotonic() + self.wall(0.5) + 1.0)
-        except LinkError as exc:
-            self.handle_fault(exc)
+        except (LinkError, Fault) as exc:
+            # Not a fault of a motion: say why, and try again shortly.
+            message = f"connecting to {self.port} failed: {exc}"
+            if message != self._connect_error:
+                self._connect_error = message
+                self.emit("error", message=message)
+            self.drop_line()
             return
-        except Fault as exc:
-            self.report_fault(exc)
-            return
+        self._connect_error = None
         self.homed = False
         self.abs_steps = None
         if self.state not in ("fault", "estopped"):
@@ -408,9 +424,22 @@ class Worker:
         else:
             self.emit_state()
 
+    def strict_timeouts(self) -> None:
+        """While legs move: a missing echo or reply is a fault within 0.15 s machine time."""
+        self._strict = True
+        if self.line is not None:
+            self.line.echo_timeout = max(self.wall(0.15), 0.03)
+
+    def relaxed_timeouts(self) -> None:
+        """At rest (connect, home, reset): allow a loaded host half a second more."""
+        self._strict = False
+        if self.line is not None:
+            self.line.echo_timeout = max(self.wall(0.15), 0.5)
+
     def op_reset(self) -> None:
         """Clear a fault or an emergency stop; the position stays uncertain until homed."""
         self.fault = None
+        self.relaxed_timeouts()
         if self.line is None:
             self.set_state("disconnected")
             return
@@ -429,7 +458,8 @@ class Worker:
         assert self.line is not None
         self.line.drain_replies()
         self.line.send(f"{'' if unit is None else unit}{command}")
-        wait = self.wall(self.reply_timeout if timeout is None else timeout) + 0.05
+        slack = 0.02 if self._strict else 0.5
+        wait = self.wall(self.reply_timeout if timeout is None else timeout) + slack
         reply = self.line.next_reply(wait)
         if reply is None:
             raise Fault(
@@ -476,6 +506,7 @@ class Worker:
             return
         self.set_state("homing")
         try:
+            self.wait_ready(range(1, 7), 5.0)
             if mode == "set":
                 self.line.send("PZ")
             else:
@@ -501,17 +532,15 @@ class Worker:
         """GH each leg to its home switch (reversing off an end-of-travel limit), then PZ."""
         assert self.line is not None
         stroke = self.config.geometry.leg_max - self.config.geometry.leg_min
-        travel_s = stroke / (HOMING_VELOCITY * self.config.indexer.lead) + 2.0
-        for direction in ("", "-"):
-            for unit in range(1, 7):
-                self.line.send(f"{unit}A{APPROACH_ACCEL:.2f}")
-                self.line.send(f"{unit}GH{direction}{HOMING_VELOCITY:.2f}")
-            self.wait_ready(range(1, 7), travel_s)
-            missed = [unit for unit in range(1, 7) if self.query(unit, "RA") not in ("@", "")]
-            if not missed:
-                break
-            if direction == "-":
-                raise Fault("homing_failed", f"unit {missed[0]} found no home switch", missed[0])
+        # GH turns round once at an end-of-travel limit: at most twice the stroke.
+        travel_s = 2 * stroke / (HOMING_VELOCITY * self.config.indexer.lead) + 2.0
+        for unit in range(1, 7):
+            self.line.send(f"{unit}A{APPROACH_ACCEL:.2f}")
+            self.line.send(f"{unit}GH-{HOMING_VELOCITY:.2f}")
+        self.wait_ready(range(1, 7), travel_s)
+        missed = [unit for unit in range(1, 7) if self.query(unit, "RA") not in ("@", "")]
+        if missed:
+            raise Fault("homing_failed", f"unit {missed[0]} found no home switch", missed[0])
         self.line.send("PZ")
 
     # -- execution -------------------------------------------------------------------------
@@ -529,6 +558,7 @@ class Worker:
         ).astype(np.int64)
         ctx = RunContext(run_id=run_id, plan=plan, start_abs=start_abs)
         self.run_ctx = ctx
+        self.strict_timeouts()
         self.set_state("executing")
         outcome = "completed"
         final: np.ndarray | None = None
@@ -547,6 +577,11 @@ class Worker:
             self.handle_fault(exc)
         except Fault as exc:
             outcome = "fault"
+            if exc.reason == "position_deviation" and self.line is not None:
+                # A leg that fell behind: stop everything, then ask the chain why.
+                with contextlib.suppress(LinkError):
+                    self.line.send_now("K")
+                exc = self.classify(exc)
             self.report_fault(exc)
         expected = ctx.start_abs + np.asarray(plan.final_steps, dtype=np.int64)
         self.emit(
@@ -559,6 +594,7 @@ class Worker:
             stats=self.stats(),
         )
         self.run_ctx = None
+        self.relaxed_timeouts()
         if outcome == "completed":
             self.set_state("idle")
         elif outcome == "stopped":
@@ -735,10 +771,10 @@ class Worker:
                 )
             return
         ctx.outstanding = None
-        try:
-            raw = int(reply.text.strip(), 16)
-        except ValueError:
-            raise Fault("bad_reply", f"unit {unit} answered W3 with {reply.text!r}", unit) from None
+        if not W3_REPLY.fullmatch(reply.text):
+            # Characters were lost or changed on the way back: the line is not to be trusted.
+            raise LinkError(BAD_REPLY, f"unit {unit} answered W3 with {reply.text!r}", unit)
+        raw = int(reply.text, 16)
         relative = raw - (1 << 32) if raw & (1 << 31) else raw
         track = ctx.legs[unit - 1]
         if track.origin is None:
@@ -758,7 +794,10 @@ class Worker:
             steps=[round(v) for v in estimate],
             lengths=[float(v) for v in self.home_lengths + estimate * self.step_length],
         )
-        if abs(track.deviation) > DEVIATION_LIMIT_STEPS:
+        # Allow for the poll's latch time being known only to the host's timing precision.
+        speed = abs(float(ctx.plan.leg_velocities(latch)[0, unit - 1])) * self.steps_per_rev
+        uncertainty = 0.01 + 0.04 * self.time_scale
+        if abs(track.deviation) > DEVIATION_LIMIT_STEPS + speed * uncertainty:
             raise Fault(
                 "position_deviation",
                 f"unit {unit} is {track.deviation:+.0f} steps from its planned position "

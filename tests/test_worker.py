@@ -1,0 +1,169 @@
+"""The serial worker process driving the real emulator process over a real pseudo-terminal."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import pytest
+from worker_harness import Rig, continuous_plan, preset_plan
+
+pytestmark = pytest.mark.integration
+
+TIME_SCALE = 5.0
+LONG_MOVE = [200_000, -150_000, 100_000, -200_000, 150_000, -100_000]  # 8 rev at most
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    rig = Rig(TIME_SCALE)
+    try:
+        yield rig
+    finally:
+        rig.close()
+
+
+def test_connect_home_execute_exact_and_sampled(rig: Rig) -> None:
+    rig.ready()
+    plan = preset_plan([2500, -5000, 10_000, 0, 1250, -2500])
+    rig.worker.send({"op": "execute", "run_id": 1, "plan": plan})
+    done = rig.wait(lambda e: e["type"] == "done", what="run end")
+    assert done["outcome"] == "completed"
+    assert done["final_steps"] == done["expected_steps"] == [2500, -5000, 10_000, 0, 1250, -2500]
+    samples = rig.events("sample")
+    assert len(samples) >= 10
+    assert {s["unit"] for s in samples} == {1, 2, 3, 5, 6}
+    assert samples[-1]["t"] <= plan.duration + 1.0
+    progress = rig.events("progress")
+    assert progress and progress[-1]["t"] == pytest.approx(plan.duration)
+    state = rig.wait_state("idle")
+    assert state["steps"] == [2500, -5000, 10_000, 0, 1250, -2500]
+    stats = done["stats"]
+    assert stats["tx_bytes"] > 0 and stats["rx_bytes"] >= stats["tx_bytes"]
+    assert stats["g_late_ms"]["count"] == 1
+
+
+def test_execute_is_refused_until_homed(rig: Rig) -> None:
+    rig.wait_state("unhomed")
+    rig.worker.send({"op": "execute", "run_id": 7, "plan": preset_plan([100] * 6)})
+    done = rig.wait(lambda e: e["type"] == "done")
+    assert done["outcome"] == "refused" and "not homed" in done["message"]
+
+
+def test_approach_moves_to_the_plan_start(rig: Rig) -> None:
+    rig.ready()
+    rig.worker.send({"op": "execute", "run_id": 1, "plan": preset_plan([5000] * 6)})
+    assert rig.wait(lambda e: e["type"] == "done")["outcome"] == "completed"
+    rig.wait_state("idle")
+    # The next plan starts from home again: the worker brings the legs back first.
+    rig.worker.send({"op": "execute", "run_id": 2, "plan": preset_plan([-2500] * 6)})
+    done = rig.wait(lambda e: e["type"] == "done")
+    assert done["outcome"] == "completed" and done["final_steps"] == [-2500] * 6
+
+
+def start_long_run(rig: Rig) -> None:
+    rig.ready()
+    rig.worker.send({"op": "execute", "run_id": 1, "plan": preset_plan(LONG_MOVE)})
+    rig.wait(lambda e: e["type"] == "sample", what="first sample")
+
+
+FAULTS = [
+    ({"op": "drop", "count": 3}, {"echo_mismatch", "echo_timeout", "bad_reply"}, None),
+    ({"op": "garble", "count": 1}, {"echo_mismatch", "bad_reply"}, None),
+    ({"op": "mute", "unit": 3, "on": True}, {"reply_timeout"}, 3),
+    ({"op": "slow", "unit": 5, "delay": 2.0}, {"reply_timeout"}, 5),
+    ({"op": "trip", "unit": 2, "direction": "-"}, {"limit_tripped"}, 2),
+    ({"op": "reset", "unit": 4}, {"unit_reset"}, 4),
+]
+
+
+@pytest.mark.parametrize(("fault", "reasons", "unit"), FAULTS, ids=[f[0]["op"] for f in FAULTS])
+def test_injected_fault_is_detected_stopped_reported_and_survived(
+    rig: Rig, fault: dict[str, object], reasons: set[str], unit: int | None
+) -> None:
+    start_long_run(rig)
+    injected = time.monotonic()
+    rig.emulator.request(**fault)  # type: ignore[arg-type]
+    report = rig.wait(lambda e: e["type"] == "fault", what="fault report")
+    detected = time.monotonic()
+    assert report["reason"] in reasons, report
+    if unit is not None:
+        assert report["unit"] == unit
+    assert report["position_uncertain"] is True
+    assert rig.machine_seconds(detected - injected) < 0.5 + 1.6 * (fault["op"] == "reset")
+    done = rig.wait(lambda e: e["type"] == "done")
+    assert done["outcome"] == "fault"
+    # Motion stopped: every unit at rest in the emulator, and it stays so.
+    rig.emulator.request("clear")
+    units = rig.emulator.request("state")["units"]
+    assert all(abs(u["velocity"]) == 0 for u in units), units
+    # The worker still answers, and recovers: reset, home, run again.
+    rig.worker.send({"op": "query"})
+    assert rig.wait(lambda e: e["type"] == "state")["state"] == "fault"
+    rig.worker.send({"op": "reset"})
+    rig.wait_state("unhomed")
+    rig.worker.send({"op": "home", "mode": "set"})
+    rig.wait_state("idle")
+    rig.worker.send({"op": "execute", "run_id": 2, "plan": preset_plan([1000] * 6)})
+    assert rig.wait(lambda e: e["type"] == "done")["outcome"] == "completed"
+
+
+def test_vanished_port_is_reported_and_reconnected(rig: Rig) -> None:
+    start_long_run(rig)
+    injected = time.monotonic()
+    rig.emulator.request("vanish", seconds=1.0)
+    report = rig.wait(lambda e: e["type"] == "fault", what="fault report")
+    assert report["reason"] in {"port_vanished", "echo_timeout", "reply_timeout"}
+    assert rig.machine_seconds(time.monotonic() - injected) < 0.5
+    assert rig.wait(lambda e: e["type"] == "done")["outcome"] == "fault"
+    # The port comes back after 1 s (machine time): the worker reopens it by itself.
+    rig.wait(
+        lambda e: e["type"] == "state" and e["state"] == "fault" and e["stats"] != {},
+        what="reconnected state",
+    )
+    rig.worker.send({"op": "reset"})
+    rig.wait_state("unhomed", timeout=30)
+    rig.worker.send({"op": "home", "mode": "set"})
+    rig.wait_state("idle")
+
+
+def test_emergency_stop_during_continuous_run(rig: Rig) -> None:
+    rig.ready()
+    rig.worker.send({"op": "execute", "run_id": 1, "plan": continuous_plan()})
+    rig.wait(lambda e: e["type"] == "sample" and e["t"] > 1.0, what="motion under way")
+    rig.worker.estop()
+    sent = rig.wait(lambda e: e["type"] == "estop_sent")
+    # Request to K on the line, wall clock (the benchmark measures it without time scaling).
+    assert sent["latency_ms"] < 10.0, sent
+    rig.wait_state("estopped")
+    done = rig.wait(lambda e: e["type"] == "done")
+    assert done["outcome"] == "estopped"
+    units = rig.emulator.request("state")["units"]
+    assert all(u["velocity"] == 0 for u in units)
+    positions = [u["steps"] for u in units]
+    time.sleep(0.2)  # nothing moves afterwards (0.2 s wall = 2 s machine time)
+    assert [u["steps"] for u in rig.emulator.request("state")["units"]] == positions
+
+
+def test_stop_decelerates_and_keeps_the_position_known(rig: Rig) -> None:
+    rig.ready()
+    rig.worker.send({"op": "execute", "run_id": 1, "plan": preset_plan(LONG_MOVE)})
+    rig.wait(lambda e: e["type"] == "sample" and e["t"] > 1.0)
+    rig.worker.stop()
+    rig.wait(lambda e: e["type"] == "stop_sent")
+    assert rig.wait(lambda e: e["type"] == "done")["outcome"] == "stopped"
+    rig.wait_state("idle")
+    # The next run first reads where the legs stopped, then approaches its start from there.
+    rig.worker.send({"op": "execute", "run_id": 2, "plan": preset_plan([500] * 6)})
+    done = rig.wait(lambda e: e["type"] == "done", timeout=30)
+    assert done["outcome"] == "completed" and done["final_steps"] == [500] * 6
+
+
+def test_continuous_run_lands_exactly_after_trim(rig: Rig) -> None:
+    rig.ready()
+    plan = continuous_plan(hold=2.0)
+    rig.worker.send({"op": "execute", "run_id": 1, "plan": plan})
+    done = rig.wait(lambda e: e["type"] == "done", timeout=30)
+    assert done["outcome"] == "completed", done
+    assert done["final_steps"] == done["expected_steps"]
+    assert max(abs(v) for v in done["trim_steps"]) < 2500
