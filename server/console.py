@@ -515,7 +515,12 @@ class Console:
         with self._lock:
             if self._run is not None:
                 # The run was cut short by our own shutdown: the next start would say the same.
-                self._finish_run("interrupted", fault=None)
+                fault = Fault(
+                    "interrupted",
+                    "the console stopped while this run was active",
+                    run_id=self._run.run_id,
+                )
+                self._finish_run("interrupted", fault=fault)
         self._compute_pending_errors()
         self.hub.close()
         self.store.flush()
@@ -631,15 +636,15 @@ class Console:
         Planning is deterministic, so the same request under the same configuration gives the
         same commands; the final steps are compared to be sure.
         """
-        with self._lock:
-            plan = self._plans.get(record.id)
-        if plan is not None:
-            return plan
         if record.config_hash != config_hash(self.config):
             raise Conflict(
                 f"plan {record.id} was made for another configuration; plan it again "
                 "(POST /api/plans with the same request)"
             )
+        with self._lock:
+            plan = self._plans.get(record.id)
+        if plan is not None:
+            return plan
         with self.computing():
             planned = self.planning.plan(record.request, self.config)
         stored = record.detail.get("final_steps")
@@ -666,6 +671,8 @@ class Console:
         plan = self.plan_object(record)
         with self._lock:
             self.rules.check_execute()
+            if record.config_hash != config_hash(self.config):
+                raise Conflict(f"the configuration changed while plan {plan_id} was prepared")
             worker = self._require_worker()
             # Expected and final steps come from the worker at the end: absolute, since home.
             run = self.store.add_run(plan_id=plan_id, duration_s=plan.duration, expected_steps=None)

@@ -1,10 +1,23 @@
-"""``WS /api/events``: state changes, run progress (≥ 10 per second while running), samples,
-faults, plans and link statistics, pushed as JSON text messages.
+"""``WS /api/events``: the console's state pushed to subscribers, one JSON text per message.
 
-The first message is ``{"type": "state", …}`` with the whole status, so a client never has to
-poll. Each message has a ``type``: ``state``, ``progress``, ``sample``, ``run``, ``fault``,
-``estop``, ``plan``, ``stats``. A client that falls too far behind is closed (code 1013) and
-should reconnect.
+Open with ``?token=…`` (or the Bearer header). The first message is the whole status, so a
+client never needs to poll. Every message has a ``type``:
+
+- ``state``: every field of ``GET /api/status``, sent whenever the state, the homing, the
+  active run or a fault changes;
+- ``progress``: ``run_id``, ``t`` (plan time, s), ``duration_s``, ``progress`` (0…1), twenty a
+  second while a run is active;
+- ``sample``: ``run_id``, ``t``, ``lengths`` (6), ``gripper`` ([x, y, z] by forward kinematics,
+  or null) — each position the worker reads from the indexers;
+- ``run``: ``run`` (as ``GET /api/runs/{id}`` without samples) when a run starts, ends, and
+  when its tracking errors are ready;
+- ``fault``: ``fault`` {reason, unit, message, position_uncertain, run_id, at};
+- ``estop``: ``latency_ms`` from the request to K on the line, as the worker measured it;
+- ``plan``: ``id``, ``planner`` when a plan is stored; ``stats``: ``link`` (link statistics,
+  twice a second); ``error``: ``message`` when the worker refused a command.
+
+A refused handshake is HTTP 401 (a browser sees the socket close before it opens). A client that
+falls too far behind is closed with code 1013 and should reconnect.
 """
 
 from __future__ import annotations
