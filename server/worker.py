@@ -184,7 +184,8 @@ class RunContext:
     t0: float = 0.0  # wall time of plan time 0
     legs: list[LegTrack] = field(default_factory=lambda: [LegTrack() for _ in range(6)])
     poll_unit: int = 0
-    outstanding: tuple[int, float] | None = None  # (unit, plan time of the latch)
+    # The poll awaiting its reply: unit, plan time of the latch, origin of the move it reads.
+    outstanding: tuple[int, float, int | None] | None = None
     last_progress: float = 0.0
     moving_until: float = 0.0
 
@@ -747,9 +748,12 @@ class Worker:
         else:
             return
         unit = ctx.poll_unit
+        # W3 counts from the start of the move in progress when it is latched: remember that
+        # move's origin now, before a later G starts another.
+        origin = ctx.legs[unit - 1].origin
         done = line.send(f"{unit}W3")
         latch = (done + line.char_time - ctx.t0) * self.time_scale
-        ctx.outstanding = (unit, latch)
+        ctx.outstanding = (unit, latch, origin)
         ctx.moving_until = done
 
     def collect(self, ctx: RunContext, wait: bool = False) -> None:
@@ -758,7 +762,7 @@ class Worker:
         assert line is not None
         if ctx.outstanding is None:
             return
-        unit, latch = ctx.outstanding
+        unit, latch, origin = ctx.outstanding
         reply: Reply | None
         reply = line.next_reply(self.wall(self.reply_timeout) + 0.05) if wait else line.poll_reply()
         if reply is None:
@@ -777,9 +781,9 @@ class Worker:
         raw = int(reply.text, 16)
         relative = raw - (1 << 32) if raw & (1 << 31) else raw
         track = ctx.legs[unit - 1]
-        if track.origin is None:
+        if origin is None:
             return
-        measured = track.origin + relative
+        measured = origin + relative
         planned = self._planned_abs(ctx, latch)
         track.deviation = measured - float(planned[unit - 1])
         track.measured = True

@@ -11,6 +11,7 @@ from worker_harness import Rig, continuous_plan, preset_plan
 pytestmark = pytest.mark.integration
 
 TIME_SCALE = 5.0
+RUN_SCALE = 4.0
 LONG_MOVE = [200_000, -150_000, 100_000, -200_000, 150_000, -100_000]  # 8 rev at most
 
 
@@ -167,3 +168,53 @@ def test_continuous_run_lands_exactly_after_trim(rig: Rig) -> None:
     assert done["outcome"] == "completed", done
     assert done["final_steps"] == done["expected_steps"]
     assert max(abs(v) for v in done["trim_steps"]) < 2500
+
+
+# The report's circle (Algorithm 3, n = 100) needs more than 9600 baud (SPEC §7, PROTOCOL.md):
+# it runs at 38400 here, as the console would run it.
+STUDY_BAUD = {"triangle": 9600, "circle": 38400, "spiral": 9600}
+
+
+@pytest.mark.parametrize("name", ["triangle", "circle", "spiral"])
+def test_study_case_runs_end_to_end_exactly(name: str) -> None:
+    import numpy as np
+
+    from stewart_core import PlatformGeometry
+    from stewart_core.cases import study_case
+    from stewart_core.indexer import IndexerConfig
+    from stewart_core.line import LineModel
+    from stewart_core.simulate import track, tracking_errors
+
+    case = study_case(name)
+    geometry = PlatformGeometry()
+    baud = STUDY_BAUD[name]
+    from stewart_core.cases import evaluate
+
+    evaluation = evaluate(case.path, geometry, IndexerConfig(), case.planner, line=LineModel(baud))
+    assert evaluation.accepted, evaluation.refusal
+    plan = evaluation.plan
+    rig = Rig(RUN_SCALE, baud=baud)
+    try:
+        rig.ready()
+        rig.worker.send({"op": "execute", "run_id": name, "plan": plan})
+        done = rig.wait(lambda e: e["type"] == "done", timeout=plan.duration / RUN_SCALE + 30)
+        assert done["outcome"] == "completed", done
+        assert done["final_steps"] == done["expected_steps"]
+        samples = [e for e in rig.events("sample") if e["t"] >= plan.path_start]
+        assert len(samples) > 20
+        times = np.array([s["t"] for s in samples])
+        lengths = np.array([s["lengths"] for s in samples])
+        actual = track(geometry, case.path, times - plan.path_start, lengths)
+        measured = tracking_errors(actual, case.path)
+        simulated = evaluation.errors
+        # Sampled from the indexers' own counters: the plan's error plus what G timing and
+        # poll latch timing add at this time scale.
+        margin = 0.002 + 0.5 * simulated.path_error_avg
+        print(
+            f"{name}: simulated avg {simulated.path_error_avg:.3e} in, "
+            f"run avg {measured.path_error_avg:.3e} in over {len(samples)} samples, "
+            f"trim {done['trim_steps']}, G late p99 {done['stats']['g_late_ms']['p99']:.2f} ms"
+        )
+        assert measured.path_error_avg <= simulated.path_error_avg + margin
+    finally:
+        rig.close()
