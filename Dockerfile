@@ -1,4 +1,7 @@
-# The console on its built-in indexer emulator, as `make run` starts it.
+# The console on its built-in indexer emulator, as `make run` starts it, reachable from outside
+# the container. Binding 0.0.0.0 needs a token the operator chooses:
+#   docker build -t stewart-console .
+#   docker run -p 8000:8000 -p 8080:8080 -e STEWART_TOKEN=<a long secret> stewart-console
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1
@@ -8,10 +11,9 @@ COPY pyproject.toml README.md ./
 COPY stewart_core ./stewart_core
 COPY server ./server
 COPY web ./web
-RUN pip install --no-cache-dir .
+# Editable, so the page in web/ is served from beside the package, as in a checkout.
+RUN pip install --no-cache-dir -e .
 
-# The token is generated on first start unless STEWART_TOKEN is set; binding 0.0.0.0 needs one.
-ENV STEWART_TOKEN=""
 EXPOSE 8000 8080
-VOLUME ["/root/.local/share/stewart-console"]
-CMD ["sh", "-c", "exec stewart serve --host 0.0.0.0 --port 8000 --viser-port 8080 --emulator ${STEWART_TOKEN:+--token $STEWART_TOKEN}"]
+VOLUME ["/root/.local/state/stewart"]
+CMD ["stewart", "serve", "--host", "0.0.0.0", "--port", "8000", "--viser-port", "8080", "--emulator"]

@@ -13,8 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/stewart ik 0 0 20 0 0 0
-	$(BIN)/stewart fk 23 23 23 23 23 23
+	$(BIN)/stewart serve --emulator
 
 lint: $(STAMP)
 	$(BIN)/ruff format --check .
@@ -34,6 +33,9 @@ test: lint browser
 
 bench: $(STAMP)
 	$(BIN)/python bench/kinematics.py
+	$(BIN)/python bench/planning.py
+	$(BIN)/python bench/streaming.py
+	$(BIN)/python bench/api.py
 
 clean:
 	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache .hypothesis
