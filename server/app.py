@@ -15,15 +15,18 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, HTTPException, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from stewart_core.errors import ConfigError, ConvergenceError, StewartError, WorkspaceError
 
 from .auth import UNAUTHORIZED, request_authorized, route_protected
 from .console import Conflict, Console, NotFound, PlanningError
 from .routers import config, control, events, health, kinematics, log, plans, runs, status
+from .routers.deps import ERRORS
 from .routers.planners import router as planners_router
 from .routers.scene import router as scene_router
 
@@ -170,6 +173,18 @@ def _install_error_handlers(app: FastAPI) -> None:
 
     app.add_exception_handler(RequestValidationError, invalid)
 
+    async def http_error(request: Request, exc: Exception) -> Response:
+        assert isinstance(exc, StarletteHTTPException)
+        if exc.status_code == 400 and request.method in ("POST", "PUT"):
+            # FastAPI's answer to a body it cannot decode at all (not UTF-8, say): for the
+            # client it is malformed JSON like any other.
+            return JSONResponse(
+                {"detail": "the body is not valid JSON (is it UTF-8 text?)"}, status_code=422
+            )
+        return await http_exception_handler(request, exc)
+
+    app.add_exception_handler(StarletteHTTPException, http_error)
+
 
 def create_app(
     console: Console,
@@ -215,8 +230,8 @@ def create_app(
     for module in (health, status, control, config, kinematics, plans, runs, log, events):
         app.include_router(module.router)
     # The page's helpers: the planners' parameters for its editor, the 3D scene's port.
-    app.include_router(planners_router)
-    app.include_router(scene_router)
+    app.include_router(planners_router, responses=ERRORS)
+    app.include_router(scene_router, responses=ERRORS)
     if web_dir is not None and web_dir.is_dir():
         # Last: the page and its assets at "/" (no token; the page asks for it).
         app.mount("/", StaticFiles(directory=web_dir, html=True, check_dir=False), name="web")

@@ -73,6 +73,12 @@ class PoseOut(Out):
 
 
 class InverseRequest(Strict):
+    model_config = ConfigDict(
+        extra="forbid",
+        allow_inf_nan=False,
+        json_schema_extra={"examples": [{"poses": [{"z": 20.0}, {"x": 1.0, "z": 21.0}]}]},
+    )
+
     poses: Annotated[list[Pose], Field(min_length=1, max_length=MAX_BATCH)]
     frame: Literal["payload", "gripper"] = Field(
         "payload", description="whose pose is given: the payload's {P} or the gripper's {G}"
@@ -146,6 +152,21 @@ class PlannerSpec(BaseModel):
 
 class PlanRequest(Strict):
     """Either a path spec or one of the report's study cases (SPEC §8)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        allow_inf_nan=False,
+        json_schema_extra={
+            "examples": [
+                {"case": "triangle"},
+                {
+                    "path": {"type": "circle", "radius": 1.2, "duration_s": 20.0, "z": 26.0},
+                    "planner": {"name": "arbitrary", "n": 100, "rho": 0.1},
+                    "name": "small circle",
+                },
+            ]
+        },
+    )
 
     path: dict[str, Any] | None = Field(
         None, description='a gripper path: {"type": "line"|"polyline"|"circle"|…, …}'

@@ -14,6 +14,8 @@ import pytest
 import schemathesis
 from api_harness import TOKEN, ServerProcess, server_fixture
 from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
@@ -37,7 +39,7 @@ CHECKS = [
     response_headers_conformance,
     response_schema_conformance,
 ]
-EXAMPLES = 15
+EXAMPLES = 20
 
 
 def _operations() -> list[tuple[str, str]]:
@@ -58,6 +60,12 @@ def api_schema(server: ServerProcess) -> Any:
 @pytest.mark.parametrize(("method", "path"), _operations(), ids=lambda v: str(v))
 def test_operation_answers_as_documented(api_schema: Any, method: str, path: str) -> None:
     operation = api_schema[path][method]
+    # Valid data, data the schema forbids, and the schema's own examples (real plans).
+    strategies = [
+        operation.as_strategy(GenerationMode.POSITIVE),
+        operation.as_strategy(GenerationMode.NEGATIVE),
+        *api_schema.get_strategies_from_examples(operation),
+    ]
 
     @settings(
         max_examples=EXAMPLES,
@@ -65,7 +73,7 @@ def test_operation_answers_as_documented(api_schema: Any, method: str, path: str
         database=None,
         suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
     )
-    @given(case=operation.as_strategy())
+    @given(case=st.one_of(strategies))
     def check(case: Any) -> None:
         case.call_and_validate(
             headers={"Authorization": f"Bearer {TOKEN}"}, checks=CHECKS, timeout=30
