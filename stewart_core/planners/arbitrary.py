@@ -34,7 +34,6 @@ from numpy.typing import NDArray
 from ..geometry import PlatformGeometry
 from ..indexer import IndexerConfig
 from ..line import LineModel
-from ..motion import whole_steps
 from ..paths import GripperPath
 from ..plan import Plan
 from .base import (
@@ -47,6 +46,7 @@ from .base import (
     grid_ceil,
     leg_targets,
 )
+from .continuous import LegState, advance, land
 
 NAME = "arbitrary"
 
@@ -65,14 +65,6 @@ class Params(PlannerParams):
     planner = NAME
     n: int = bounded(100, minval=1, maxval=1_000_000)
     rho: float = bounded(0.1, above=0.0, maxval=1.0)
-
-
-@dataclass
-class LegState:
-    """A leg's exact motion at a segment boundary: position (steps) and speed (steps/s)."""
-
-    position: float = 0.0
-    speed: float = 0.0
 
 
 def ramp_and_hold(
@@ -95,61 +87,6 @@ def ramp_and_hold(
     root = duration * duration - 2.0 * abs(excess) / max_accel
     change = max_accel * (duration - math.sqrt(root)) if root > 0 else max_accel * duration
     return v0 + math.copysign(change, excess), max_accel
-
-
-def advance(state: LegState, v1: float, accel: float, duration: float) -> None:
-    """Move ``state`` through an MC segment: ramp to ``v1`` at ``accel`` (steps/s²), hold."""
-    v0 = state.speed
-    tau = min(abs(v1 - v0) / accel, duration) if accel > 0 else 0.0
-    a = math.copysign(accel, v1 - v0) if tau > 0 else 0.0
-    ramp = v0 * tau + 0.5 * a * tau * tau
-    speed = v0 + a * tau
-    state.position += ramp + speed * (duration - tau)
-    state.speed = speed
-
-
-def landing_steps(position: float, target: int) -> int:
-    """Whole steps D so that a leg at rest at ``position`` (steps) ends on ``target`` after an
-    MN move of D steps — counted as the indexer counts, :func:`~stewart_core.motion.whole_steps`."""
-    d = target - int(whole_steps(position))
-    for candidate in (d, d + 1, d - 1):
-        if int(whole_steps(position + candidate)) == target:
-            return candidate
-    raise AssertionError(f"no landing move reaches {target} from {position}")
-
-
-def land(
-    builder: StreamBuilder,
-    states: dict[int, LegState],
-    final: tuple[int, ...],
-    at: float,
-    indexer: IndexerConfig,
-) -> float:
-    """After every leg is at rest: the short MN moves that put each exactly on its target.
-
-    Returns the path time the last of them ends (``at`` if none is needed).
-    """
-    from ..motion import PresetProfile
-
-    end = at
-    spr = indexer.steps_per_rev
-    needed = []
-    for leg in LEGS:
-        d = landing_steps(states[leg].position, final[leg - 1])
-        if d != 0:
-            # A few steps: a triangle at the acceleration limit lasts milliseconds.
-            accel = indexer.max_acceleration
-            velocity = grid_ceil(indexer, math.sqrt(accel * abs(d) / spr))
-            builder.prepare(leg, "MN", accel, velocity, steps=d, hint=at)
-            needed.append(leg)
-    if needed:
-        begun = builder.go(needed, at, strict=False)
-        for leg in needed:
-            move = builder.current_move(leg)
-            profile = PresetProfile((move.steps or 0) / spr, move.accel, move.velocity)
-            end = max(end, begun[leg] + profile.duration)
-            states[leg].position += move.steps or 0
-    return end
 
 
 def reversals(points: NDArray[np.float64]) -> NDArray[np.bool_]:

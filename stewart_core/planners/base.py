@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar, Self
 
 import numpy as np
@@ -217,6 +217,29 @@ class StreamBuilder:
         the early sending).
         """
         unit = self.units[leg]
+        texts = self._texts(unit, leg, mode, accel, velocity, direction, steps)
+        self._queue[leg].extend(_Setup(leg, text, unit.last_go_due) for text in texts)
+        if hint is not None:
+            self._hint[leg] = hint
+
+    def setup_bytes(
+        self, leg: int, mode: Mode, accel: float, velocity: float, direction: int = 1
+    ) -> int:
+        """Characters :meth:`prepare` would queue for these values (nothing is changed)."""
+        unit = replace(self.units[leg])
+        return sum(len(t) + 1 for t in self._texts(unit, leg, mode, accel, velocity, direction))
+
+    def _texts(
+        self,
+        unit: _Unit,
+        leg: int,
+        mode: Mode,
+        accel: float,
+        velocity: float,
+        direction: int,
+        steps: int | None = None,
+    ) -> list[str]:
+        """The set-up texts for one move, updating ``unit`` to what it will hold after them."""
         texts: list[str] = []
         every = not self.style.only_changed
         if unit.mode != mode:
@@ -242,9 +265,7 @@ class StreamBuilder:
             if every or unit.steps != steps:
                 texts.append(command(leg, "D", format_distance(steps)))
                 unit.steps = steps
-        self._queue[leg].extend(_Setup(leg, text, unit.last_go_due) for text in texts)
-        if hint is not None:
-            self._hint[leg] = hint
+        return texts
 
     def _send(self, setup: _Setup) -> None:
         start = max(self.cursor, setup.after)
@@ -336,6 +357,11 @@ class StreamBuilder:
             direction = 1 if steps >= 0 else -1
             return IndexerMove(leg, "MN", start, unit.accel, unit.velocity, direction, steps)
         return IndexerMove(leg, "MC", start, unit.accel, unit.velocity, unit.direction or 1)
+
+    @property
+    def late_count(self) -> int:
+        """How many strict Gs so far could not go out on time (the line was still busy)."""
+        return len(self._late)
 
     def current_move(self, leg: int) -> IndexerMove:
         """The move ``leg``'s latest G started."""
