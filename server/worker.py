@@ -800,7 +800,7 @@ class Worker:
         )
         # Allow for the poll's latch time being known only to the host's timing precision.
         speed = abs(float(ctx.plan.leg_velocities(latch)[0, unit - 1])) * self.steps_per_rev
-        uncertainty = 0.01 + 0.04 * self.time_scale
+        uncertainty = 0.01 + 0.01 * self.time_scale
         if abs(track.deviation) > DEVIATION_LIMIT_STEPS + speed * uncertainty:
             raise Fault(
                 "position_deviation",
