@@ -16,10 +16,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .indexer import IndexerConfig
-from .motion import PresetProfile, RampProfile
+from .motion import PresetProfile, RampProfile, whole_steps
 
 FloatArray = NDArray[np.float64]
 Mode = Literal["MN", "MC"]
+
+#: Seconds within which a continuous-mode ramp that ends at the next G counts as finished.
+RAMP_EPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -185,7 +188,9 @@ class LegTrack:
     piece starts; before the first piece the leg is at rest at 0. An MN move is three pieces
     (accelerate, cruise, decelerate: :class:`~stewart_core.motion.PresetProfile`) and a rest
     piece at exactly its distance; an MC move is a ramp and a hold
-    (:class:`~stewart_core.motion.RampProfile`), the hold cut short by the next move.
+    (:class:`~stewart_core.motion.RampProfile`), the hold cut short by the next move. When a
+    motion comes back to rest the leg stands on a whole step: the steps that motion took,
+    :func:`~stewart_core.motion.whole_steps` of its continuous travel (as the emulator counts).
     """
 
     start: FloatArray
@@ -199,6 +204,7 @@ class LegTrack:
         rows: list[tuple[float, float, float, float]] = []
         base = 0.0
         speed = 0.0
+        anchor = 0.0  # whole steps where the current motion from rest began
         spr = float(steps_per_rev)
         for index, move in enumerate(moves):
             end = moves[index + 1].start if index + 1 < len(moves) else math.inf
@@ -227,15 +233,24 @@ class LegTrack:
                 base += steps
                 rows.append((s0 + preset.duration, base, 0.0, 0.0))
                 speed = 0.0
+                anchor = base
             else:
                 target = move.direction * move.velocity * spr
+                if speed == 0.0:
+                    anchor = base
                 ramp = RampProfile(speed / spr, target / spr, move.accel)
                 tau = ramp.ramp_time
                 a = math.copysign(move.accel * spr, target - speed) if tau > 0 else 0.0
                 rows.append((move.start, base, speed, a))
                 span = end - move.start
-                if tau < span:
+                # A ramp that ends on the next G (to rounding) has ended: its speed is exact.
+                if tau <= span + RAMP_EPS:
+                    tau = min(tau, span)
                     held = base + speed * tau + 0.5 * a * tau * tau
+                    if target == 0.0:
+                        # Back at rest, the motor stands on the last whole step it took.
+                        held = anchor + float(whole_steps(held - anchor))
+                        anchor = held
                     rows.append((move.start + tau, held, target, 0.0))
                     if math.isfinite(end):
                         base = held + target * (span - tau)

@@ -418,6 +418,7 @@ def _build(
     builder = StreamBuilder(indexer, line, CommandStyle(shortest=True, only_changed=True))
     spr = indexer.steps_per_rev
     go_time = line.send_time(2)
+    states = {leg: LegState() for leg in LEGS}
     position, speed = np.zeros(6), np.zeros(6)
     held = np.full(6, np.nan)
     knots = [0.0]
@@ -506,7 +507,7 @@ def _build(
             for leg in LEGS:
                 k = leg - 1
                 move = builder.current_move(leg)
-                state = LegState(float(position[k]), float(speed[k]))
+                state = states[leg]
                 advance(state, move.direction * move.velocity * spr, move.accel * spr, h)
                 position[k], speed[k], held[k] = state.position, state.speed, move.accel
             clock += h
@@ -519,7 +520,6 @@ def _build(
     steps = _interp_rows(times, t, motion.steps)
     steps[-1] = final
     targets = LegTargets(times, start, steps)
-    states = {leg: LegState(float(position[leg - 1]), float(speed[leg - 1])) for leg in LEGS}
     land(builder, states, targets.final_steps, clock, indexer)
     return builder, targets
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from ..indexer import IndexerConfig
 from ..motion import PresetProfile, whole_steps
+from ..plan import RAMP_EPS
 from .base import LEGS, StreamBuilder, grid_ceil
 
 
@@ -21,19 +22,27 @@ class LegState:
 
     position: float = 0.0
     speed: float = 0.0
+    anchor: float = 0.0
 
 
 def advance(state: LegState, v1: float, accel: float, duration: float) -> None:
     """Move ``state`` through an MC segment: ramp to ``v1`` at ``accel`` (steps/s²), hold.
 
-    The same arithmetic as :class:`~stewart_core.plan.LegTrack`, and a finished ramp ends on
-    exactly ``v1`` (a stop is an exact 0, not 1e-13, so the next segment may reverse).
+    The same arithmetic as :class:`~stewart_core.plan.LegTrack`: a finished ramp ends on
+    exactly ``v1`` (a stop is an exact 0, not 1e-13, so the next segment may reverse), and a
+    stop leaves the leg on a whole step.
     """
     v0 = state.speed
+    if v0 == 0.0:
+        state.anchor = state.position
     tau = abs(v1 - v0) / accel if accel > 0 else 0.0
     a = math.copysign(accel, v1 - v0) if tau > 0 else 0.0
-    if tau < duration:
+    if tau <= duration + RAMP_EPS:
+        tau = min(tau, duration)
         held = state.position + v0 * tau + 0.5 * a * tau * tau
+        if v1 == 0.0:
+            held = state.anchor + float(whole_steps(held - state.anchor))
+            state.anchor = held
         state.position = held + v1 * (duration - tau)
         state.speed = v1
     else:
@@ -42,13 +51,8 @@ def advance(state: LegState, v1: float, accel: float, duration: float) -> None:
 
 
 def landing_steps(position: float, target: int) -> int:
-    """Whole steps D so that a leg at rest at ``position`` (steps) ends on ``target`` after an
-    MN move of D steps — counted as the indexer counts, :func:`~stewart_core.motion.whole_steps`."""
-    d = target - int(whole_steps(position))
-    for candidate in (d, d + 1, d - 1):
-        if int(whole_steps(position + candidate)) == target:
-            return candidate
-    raise AssertionError(f"no landing move reaches {target} from {position}")
+    """Whole steps D that take a leg at rest on ``position`` (a whole step) to ``target``."""
+    return target - round(position)
 
 
 def land(
