@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .emulator import register_emulator_command
 
     register_emulator_command(sub)
+    from .planning_cli import register_planning_commands
+
+    register_planning_commands(sub)
     for register in _EXTRA_COMMANDS:
         register(sub)
     return parser

@@ -211,7 +211,7 @@ CHECK_POINTS = np.array([0.25, 0.5, 0.75, 1.0])
 V_OFFSETS = np.array([0.0, -1.0, 1.0, -2.0, 2.0])
 RAMP_KIND = np.repeat([0, 1, 2], V_OFFSETS.size + 2)
 #: Weight of the end-speed error (times the segment's duration) against the predicted miss.
-VELOCITY_WEIGHT = 0.5
+VELOCITY_WEIGHT = 0.25
 #: The same when the line is short: any candidate that keeps the A wins.
 FRUGAL_PENALTY = 1e9
 #: Cost, in steps of predicted miss, of sending an A the unit does not already hold.
@@ -376,14 +376,14 @@ def _hard_knots(
 
 
 def _fit(h: float, remaining: float, floor: float) -> float:
-    """A step of at least ``floor`` toward a hard knot ``remaining`` away, leaving no tail
-    shorter than ``floor`` (two equal steps instead, or one to the knot)."""
+    """A step of at least ``floor`` toward a hard knot ``remaining`` away. Within a few steps
+    of the knot the rest is cut in equal parts (no short tail; a leg that must stop at the knot
+    gets a whole segment to slow down in)."""
     h = max(h, floor)
     if h >= remaining - 1e-9:
         return remaining
-    if remaining - h < floor:
-        return remaining / 2 if remaining >= 2 * floor else remaining
-    return h
+    count = max(1, math.floor(remaining / h))
+    return remaining / count if count <= 3 else h
 
 
 #: Characters allowed for the next segment's commands beyond A and V for every leg at this
