@@ -55,7 +55,7 @@ class Session:
         self.worker.start()
         self.seen: list[dict[str, Any]] = []
 
-    def wait(self, kind: str, state: str | None = None, timeout: float = 60.0) -> dict[str, Any]:
+    def wait(self, kind: str, state: str | None = None, timeout: float = 20.0) -> dict[str, Any]:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             try:
@@ -65,7 +65,12 @@ class Session:
             self.seen.append(event)
             if event["type"] == kind and (state is None or event.get("state") == state):
                 return event
-        raise RuntimeError(f"no {kind} {state or ''} within {timeout} s")
+        recent = [
+            {k: v for k, v in e.items() if k != "stats"}
+            for e in self.seen[-30:]
+            if e["type"] not in ("log", "sample", "progress", "stats")
+        ]
+        raise RuntimeError(f"no {kind} {state or ''} within {timeout} s; recent: {recent}")
 
     def home(self) -> None:
         self.worker.send({"op": "home", "mode": "set"})
@@ -116,7 +121,8 @@ def run_rate(baud: int, directory: Path, quick: bool) -> dict[str, Any]:
         session.worker.send({"op": "execute", "run_id": baud, "plan": plan})
         done = session.wait("done", timeout=plan.duration + 30)
         if done["outcome"] != "completed":
-            raise RuntimeError(f"run at {baud} baud ended {done['outcome']}: {done}")
+            faults = [e for e in session.seen if e["type"] == "fault"]
+            raise RuntimeError(f"run at {baud} baud ended {done['outcome']}: {faults}")
         stats = done["stats"]
         samples = [e for e in session.seen if e["type"] == "sample" and e["t"] >= plan.path_start]
         times = np.array([s["t"] for s in samples])
@@ -127,15 +133,19 @@ def run_rate(baud: int, directory: Path, quick: bool) -> dict[str, Any]:
         # Emergency stop in the middle of runs: request to K on the line.
         latencies = []
         for attempt in range(1 if quick else 3):
-            session.worker.send({"op": "reset"})
-            session.wait("state", "unhomed")
-            session.home()
+            if attempt:
+                session.worker.send({"op": "reset"})
+                session.wait("state", "unhomed")
+                session.home()
             session.worker.send({"op": "execute", "run_id": f"estop{attempt}", "plan": plan})
             session.wait("sample")
             time.sleep(0.5 + 0.3 * attempt)
+            mark = len(session.seen)
             session.worker.estop()
             latencies.append(session.wait("estop_sent")["latency_ms"])
-            session.wait("done")
+            # The run's end and the stop's report race each other: either may come first.
+            if not any(e["type"] == "done" for e in session.seen[mark:]):
+                session.wait("done")
         session.worker.send({"op": "reset"})
         session.wait("state", "unhomed")
         # The baseline drives the same emulator directly, once the worker has let go of the port.
@@ -178,10 +188,13 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--quick", action="store_true", help="one emergency stop per rate")
+    parser.add_argument(
+        "--baud", type=int, nargs="+", choices=sorted(PLANNERS), default=sorted(PLANNERS)
+    )
     args = parser.parse_args()
     directory = Path(tempfile.mkdtemp(prefix="bench-", dir="/tmp"))
     try:
-        results = [run_rate(baud, directory, args.quick) for baud in (9600, 38400)]
+        results = [run_rate(baud, directory, args.quick) for baud in args.baud]
     finally:
         shutil.rmtree(directory, ignore_errors=True)
     if args.json:

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import serial
 
+DELIMITERS = (0x20, 0x0D)
+
 #: Reasons a fault can carry (docs/worker.md).
 ECHO_MISMATCH = "echo_mismatch"
 ECHO_TIMEOUT = "echo_timeout"
@@ -117,6 +119,7 @@ class Line:
         self._in_reply = False
         self._error: LinkError | None = None
         self._line_free_at = 0.0
+        self._last_byte = 0x20
         self._reader: threading.Thread | None = None
         self._closing = threading.Event()
         self.abort = threading.Event()
@@ -180,23 +183,34 @@ class Line:
                 if wait <= 0:
                     break
                 time.sleep(min(wait, 0.002))
-            done_at = self._write_byte(byte)
+            done_at = self._write_byte(byte, urgent=urgent)
         if self._on_log is not None:
             self._on_log("tx", text)
         return done_at
 
     def send_now(self, text: str) -> float:
-        """Write ``text`` at once, ahead of anything queued (stop and emergency stop)."""
+        """Write ``text`` at once, ahead of anything queued (stop and emergency stop).
+
+        A command cut short by the stop is ended with a space first, so the stop is a command
+        of its own and not the tail of another one.
+        """
         data = (text + " ").encode("ascii")
+        with self._lock:
+            if self._last_byte not in DELIMITERS:
+                data = b" " + data
         done_at = time.monotonic()
         for byte in data:
-            done_at = self._write_byte(byte)
+            done_at = self._write_byte(byte, urgent=True)
         if self._on_log is not None:
             self._on_log("tx", text)
         return done_at
 
-    def _write_byte(self, byte: int) -> float:
+    def _write_byte(self, byte: int, *, urgent: bool = False) -> float:
         with self._lock:
+            # Checked under the lock: once a stop has set ``abort`` and written its character,
+            # no other character can follow it.
+            if not urgent and self.abort.is_set():
+                raise Aborted()
             port = self._serial
             if port is None:
                 raise LinkError(PORT_VANISHED, f"{self.port_name} is closed")
@@ -209,6 +223,7 @@ class Line:
             start = max(now, self._line_free_at)
             self._line_free_at = start + self.char_time
             self._expected.append((byte, now))
+            self._last_byte = byte
             self.stats.tx_bytes += 1
             self.stats.busy_s += self.char_time
             return self._line_free_at
