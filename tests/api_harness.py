@@ -7,6 +7,7 @@ would. Waiting is always on a condition with a deadline, never on a bare sleep.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import os
@@ -19,6 +20,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import httpx
 import pytest
@@ -303,6 +305,56 @@ def follow_run(
             if run and run["id"] == run_id and run["state"] not in ("running", "stopping"):
                 return run, seen
     raise TimeoutError(f"run {run_id} did not end within {timeout} s")
+
+
+class RawConnection:
+    """One keep-alive HTTP/1.1 connection spoken by hand: a load generator light enough that
+    the server, not the client, is what gets measured (httpx's async pool is not)."""
+
+    def __init__(self, base_url: str, token: str = TOKEN) -> None:
+        parts = urlsplit(base_url)
+        self.host, self.port = parts.hostname or "127.0.0.1", int(parts.port or 80)
+        self.token = token
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    async def __aenter__(self) -> RawConnection:
+        self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            with contextlib.suppress(ConnectionError):
+                await self.writer.wait_closed()
+
+    async def request(self, method: str, path: str) -> tuple[int, bytes]:
+        """Status code and body of one request without a body."""
+        assert self.reader is not None and self.writer is not None
+        self.writer.write(
+            f"{method} {path} HTTP/1.1\r\nHost: {self.host}\r\n"
+            f"Authorization: Bearer {self.token}\r\nContent-Length: 0\r\n\r\n".encode()
+        )
+        await self.writer.drain()
+        head = await self.reader.readuntil(b"\r\n\r\n")
+        lines = head.decode("latin-1").split("\r\n")
+        status = int(lines[0].split()[1])
+        length = next(
+            int(v)
+            for k, _, v in (h.partition(":") for h in lines[1:])
+            if k.lower() == "content-length"
+        )
+        return status, await self.reader.readexactly(length)
+
+
+async def poll_status(base_url: str, until: float, latencies: list[float]) -> None:
+    """Poll GET /api/status back to back on one connection until ``until`` (monotonic)."""
+    async with RawConnection(base_url) as connection:
+        while time.monotonic() < until:
+            started = time.perf_counter()
+            status, _ = await connection.request("GET", "/api/status")
+            latencies.append(time.perf_counter() - started)
+            assert status == 200
 
 
 def server_fixture(name: str, **options: Any) -> Any:
