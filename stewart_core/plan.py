@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .indexer import IndexerConfig
-from .motion import PresetProfile, RampProfile, whole_steps
+from .motion import whole_steps
 
 FloatArray = NDArray[np.float64]
 Mode = Literal["MN", "MC"]
@@ -206,41 +206,47 @@ class LegTrack:
         speed = 0.0
         anchor = 0.0  # whole steps where the current motion from rest began
         spr = float(steps_per_rev)
-        for index, move in enumerate(moves):
-            end = moves[index + 1].start if index + 1 < len(moves) else math.inf
+        starts = [m.start for m in moves[1:]] + [math.inf]
+        for move, end in zip(moves, starts, strict=True):
             if move.mode == "MN":
+                # PresetProfile's trapezoid (triangle when V is not reached), in steps.
                 steps = move.steps or 0
-                preset = PresetProfile(steps / spr, move.accel, move.velocity)
-                if end < move.start + preset.duration - 1e-12:
+                d = abs(steps) / spr
+                accel = move.accel
+                vp = min(move.velocity, math.sqrt(accel * d))
+                ta = vp / accel
+                tc = max(d / vp - ta, 0.0) if vp > 0 else 0.0
+                duration = 2.0 * ta + tc
+                if end < move.start + duration - 1e-12:
                     raise ValueError(
                         f"leg {move.leg}: move at t = {move.start:.4f} s is cut off by the next one"
                     )
-                sign = math.copysign(1.0, steps)
-                a, vp = move.accel * spr, preset.peak_velocity * spr
-                ta, tc = preset.accel_time, preset.cruise_time
+                sign = 1.0 if steps >= 0 else -1.0
+                a, v = accel * spr, vp * spr
                 s0 = move.start
                 rows.append((s0, base, 0.0, sign * a))
-                if vp > 0.0:
-                    rows.append((s0 + ta, base + sign * 0.5 * a * ta * ta, sign * vp, 0.0))
+                if v > 0.0:
+                    rows.append((s0 + ta, base + sign * 0.5 * a * ta * ta, sign * v, 0.0))
                     rows.append(
                         (
                             s0 + ta + tc,
-                            base + sign * (0.5 * a * ta * ta + vp * tc),
-                            sign * vp,
+                            base + sign * (0.5 * a * ta * ta + v * tc),
+                            sign * v,
                             -sign * a,
                         )
                     )
                 base += steps
-                rows.append((s0 + preset.duration, base, 0.0, 0.0))
+                rows.append((s0 + duration, base, 0.0, 0.0))
                 speed = 0.0
                 anchor = base
             else:
+                # RampProfile: from the current speed to the move's signed V at A, then hold.
                 target = move.direction * move.velocity * spr
                 if speed == 0.0:
                     anchor = base
-                ramp = RampProfile(speed / spr, target / spr, move.accel)
-                tau = ramp.ramp_time
-                a = math.copysign(move.accel * spr, target - speed) if tau > 0 else 0.0
+                change = target - speed
+                tau = abs(change) / (move.accel * spr) if move.accel > 0 else 0.0
+                a = math.copysign(move.accel * spr, change) if tau > 0 else 0.0
                 rows.append((move.start, base, speed, a))
                 span = end - move.start
                 # A ramp that ends on the next G (to rounding) has ended: its speed is exact.

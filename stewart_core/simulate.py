@@ -151,7 +151,7 @@ class TrackingErrors:
         return dict(self.__dict__)
 
 
-def distance_to_polyline(points: ArrayLike, polyline: ArrayLike, neighbours: int = 6) -> FloatArray:
+def distance_to_polyline(points: ArrayLike, polyline: ArrayLike, neighbours: int = 2) -> FloatArray:
     """Distance from each point (N, D) to the polyline through ``polyline`` (M, D).
 
     The nearest point lies on a chord next to one of the nearest vertices when the polyline is

@@ -23,15 +23,18 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .errors import WorkspaceError
 from .geometry import PlatformGeometry
 from .indexer import DISTANCE_LIMIT
 from .kinematics import check_limits
 from .line import LineModel
-from .motion import whole_steps
+from .motion import PresetProfile, whole_steps
 from .plan import IndexerMove, Plan
 from .simulate import MIN_RATE_HZ, Simulation, simulate
+
+FloatArray = NDArray[np.float64]
 
 #: Slack for comparing times and limits computed in floating point.
 TIME_EPS = 1e-9
@@ -60,76 +63,125 @@ def _on_grid(value: float, decimals: int) -> bool:
     return bool(abs(scaled - round(scaled)) < 1e-6)
 
 
-def check_commands(plan: Plan) -> None:
+@dataclass(frozen=True)
+class MoveTable:
+    """Every move of a plan as arrays (M,), in the plan's move order, for vectorised checks."""
+
+    leg: NDArray[np.int64]
+    preset: NDArray[np.bool_]
+    start: FloatArray
+    accel: FloatArray
+    velocity: FloatArray
+    direction: FloatArray
+    steps: FloatArray
+
+    @classmethod
+    def of(cls, moves: tuple[IndexerMove, ...]) -> MoveTable:
+        rows = [
+            (m.leg, m.mode == "MN", m.start, m.accel, m.velocity, m.direction, m.steps or 0)
+            for m in moves
+        ]
+        if not rows:
+            rows = [(1, True, 0.0, 1.0, 1.0, 1, 0)]
+        columns = list(zip(*rows, strict=True))
+        return cls(
+            np.array(columns[0], dtype=np.int64),
+            np.array(columns[1], dtype=bool),
+            *(np.array(c, dtype=float) for c in columns[2:]),
+        )
+
+
+def check_commands(plan: Plan, unit: str = "in") -> None:
     """Values every move sends: on the grid, in the indexer's ranges, within the limits."""
     ix = plan.indexer
-    spr = ix.steps_per_rev
-    for move in plan.moves:
-        t = move.start
-        for letter, value, low_high in (
-            ("A", move.accel, ix.accel_range),
-            ("V", move.velocity, ix.velocity_range),
-        ):
-            stop = letter == "V" and move.mode == "MC" and value == 0.0
-            if not math.isfinite(value) or not _on_grid(value, ix.decimals):
-                raise _refuse(
-                    f"leg {move.leg}: {letter} {value!r} at t = {t:.2f} s is not on the indexer's "
-                    f"{ix.resolution:g} grid",
-                    leg=move.leg,
-                    limit="resolution",
-                    value=value,
-                    bound=ix.resolution,
-                    time=t,
-                )
-            if not stop and not low_high[0] - VALUE_EPS <= value <= low_high[1] + VALUE_EPS:
-                raise _refuse(
-                    f"leg {move.leg}: {letter} {value:.2f} at t = {t:.2f} s is outside the "
-                    f"indexer's range {low_high[0]:g}–{low_high[1]:g}",
-                    leg=move.leg,
-                    limit=f"{letter.lower()}_range",
-                    value=value,
-                    bound=low_high[0] if value < low_high[0] else low_high[1],
-                    time=t,
-                )
-        if move.mode == "MN":
-            steps = move.steps
-            if steps is None or abs(steps) > DISTANCE_LIMIT:
-                raise _refuse(
-                    f"leg {move.leg}: D {steps} at t = {t:.2f} s is outside ±{DISTANCE_LIMIT}",
-                    leg=move.leg,
-                    limit="d_range",
-                    value=float(steps or 0),
-                    bound=DISTANCE_LIMIT,
-                    time=t,
-                )
-        peak = move.velocity
-        if move.mode == "MN":
-            peak = min(move.velocity, math.sqrt(move.accel * abs(move.steps or 0) / spr))
-        if peak > ix.max_velocity + VALUE_EPS:
-            raise _refuse(
-                f"leg {move.leg} runs at {peak:.2f} rev/s ({peak * ix.lead:.3f} {_unit(plan)}/s) "
-                f"at t = {t:.2f} s; speed max {ix.max_velocity:.2f} rev/s",
-                leg=move.leg,
-                limit="speed",
-                value=peak,
-                bound=ix.max_velocity,
-                time=t,
-            )
-        if move.accel > ix.max_acceleration + VALUE_EPS and _accelerates(plan, move):
-            raise _refuse(
-                f"leg {move.leg} accelerates at {move.accel:.2f} rev/s² "
-                f"({move.accel * ix.lead:.3f} {_unit(plan)}/s²) at t = {t:.2f} s; "
-                f"acceleration max {ix.max_acceleration:.2f} rev/s²",
-                leg=move.leg,
-                limit="acceleration",
-                value=move.accel,
-                bound=ix.max_acceleration,
-                time=t,
-            )
+    table = MoveTable.of(plan.moves)
+    scale = 10.0**ix.decimals
+    suspect = np.zeros(table.start.shape, dtype=bool)
+    for values, (low, high), stop_ok in (
+        (table.accel, ix.accel_range, False),
+        (table.velocity, ix.velocity_range, True),
+    ):
+        scaled = values * scale
+        suspect |= ~np.isfinite(values) | (np.abs(scaled - np.round(scaled)) >= 1e-6)
+        outside = (values < low - VALUE_EPS) | (values > high + VALUE_EPS)
+        if stop_ok:
+            outside &= ~((values == 0.0) & ~table.preset)
+        suspect |= outside
+    suspect |= table.preset & (np.abs(table.steps) > DISTANCE_LIMIT)
+    peak = np.where(
+        table.preset,
+        np.minimum(table.velocity, np.sqrt(table.accel * np.abs(table.steps) / ix.steps_per_rev)),
+        table.velocity,
+    )
+    suspect |= peak > ix.max_velocity + VALUE_EPS
+    suspect |= table.accel > ix.max_acceleration + VALUE_EPS
+    for index in np.nonzero(suspect)[0]:
+        _check_move(plan, plan.moves[int(index)], unit)
 
 
-def _unit(plan: Plan) -> str:
-    return str(plan.path.get("unit", "in"))
+def _check_move(plan: Plan, move: IndexerMove, unit: str) -> None:
+    """The scalar form of :func:`check_commands` for one move: raises with the reason."""
+    ix = plan.indexer
+    t = move.start
+    for letter, value, (low, high) in (
+        ("A", move.accel, ix.accel_range),
+        ("V", move.velocity, ix.velocity_range),
+    ):
+        stop = letter == "V" and move.mode == "MC" and value == 0.0
+        if not math.isfinite(value) or not _on_grid(value, ix.decimals):
+            raise _refuse(
+                f"leg {move.leg}: {letter} {value!r} at t = {t:.2f} s is not on the indexer's "
+                f"{ix.resolution:g} grid",
+                leg=move.leg,
+                limit="resolution",
+                value=value,
+                bound=ix.resolution,
+                time=t,
+            )
+        if not stop and not low - VALUE_EPS <= value <= high + VALUE_EPS:
+            raise _refuse(
+                f"leg {move.leg}: {letter} {value:.2f} at t = {t:.2f} s is outside the "
+                f"indexer's range {low:g}–{high:g}",
+                leg=move.leg,
+                limit=f"{letter.lower()}_range",
+                value=value,
+                bound=low if value < low else high,
+                time=t,
+            )
+    steps = move.steps or 0
+    if move.mode == "MN" and abs(steps) > DISTANCE_LIMIT:
+        raise _refuse(
+            f"leg {move.leg}: D {steps} at t = {t:.2f} s is outside ±{DISTANCE_LIMIT}",
+            leg=move.leg,
+            limit="d_range",
+            value=float(steps),
+            bound=DISTANCE_LIMIT,
+            time=t,
+        )
+    peak = move.velocity
+    if move.mode == "MN":
+        peak = min(move.velocity, math.sqrt(move.accel * abs(steps) / ix.steps_per_rev))
+    if peak > ix.max_velocity + VALUE_EPS:
+        raise _refuse(
+            f"leg {move.leg} runs at {peak:.2f} rev/s ({peak * ix.lead:.3f} {unit}/s) "
+            f"at t = {t:.2f} s; speed max {ix.max_velocity:.2f} rev/s",
+            leg=move.leg,
+            limit="speed",
+            value=peak,
+            bound=ix.max_velocity,
+            time=t,
+        )
+    if move.accel > ix.max_acceleration + VALUE_EPS and _accelerates(plan, move):
+        raise _refuse(
+            f"leg {move.leg} accelerates at {move.accel:.2f} rev/s² "
+            f"({move.accel * ix.lead:.3f} {unit}/s²) at t = {t:.2f} s; "
+            f"acceleration max {ix.max_acceleration:.2f} rev/s²",
+            leg=move.leg,
+            limit="acceleration",
+            value=move.accel,
+            bound=ix.max_acceleration,
+            time=t,
+        )
 
 
 def _accelerates(plan: Plan, move: IndexerMove) -> bool:
@@ -142,76 +194,102 @@ def _accelerates(plan: Plan, move: IndexerMove) -> bool:
 
 
 def check_sequence(plan: Plan) -> None:
-    """Moves in an order the indexers can run: rest before MN, ramps done, no reversal in motion."""
+    """Moves in an order the indexers can run: rest before MN, ramps done, no reversal in motion.
+
+    Vectorised per leg: the leg's speed just before each G, and when the indexer's buffer
+    moves on after it (a preset move's end, a continuous ramp's end).
+    """
     spr = plan.indexer.steps_per_rev
     for leg in range(1, 7):
         moves = plan.leg_moves(leg)
         track = plan.leg_track(leg)
-        for index, move in enumerate(moves):
-            t = move.start
-            _, speed = track.evaluate(np.array([t - 1e-12]))
-            v = float(speed[0]) / spr
-            if move.mode == "MN" and abs(v) > 1e-9:
-                raise _refuse(
-                    f"leg {leg} starts a normal-mode move at t = {t:.2f} s while moving at "
-                    f"{v:.2f} rev/s; a preset move starts from rest",
-                    leg=leg,
-                    limit="at_rest",
-                    value=v,
-                    bound=0.0,
-                    time=t,
-                )
-            if move.mode == "MC" and move.velocity > 0 and abs(v) > 1e-9 and v * move.direction < 0:
-                raise _refuse(
-                    f"leg {leg} reverses at t = {t:.2f} s while moving at {abs(v):.2f} rev/s; "
-                    "H takes effect only from rest",
-                    leg=leg,
-                    limit="direction",
-                    value=v,
-                    bound=0.0,
-                    time=t,
-                )
-            if index + 1 < len(moves):
-                following = moves[index + 1].start
-                busy = _busy_until(move, v, spr)
-                if following < busy - TIME_EPS:
-                    raise _refuse(
-                        f"leg {leg}: the move at t = {t:.2f} s needs until t = {busy:.3f} s but "
-                        f"the next G comes at t = {following:.3f} s",
-                        leg=leg,
-                        limit="cutoff",
-                        value=following,
-                        bound=busy,
-                        time=t,
-                    )
-        _, end_speed = track.evaluate(np.array([plan.duration + 1.0]))
-        if abs(float(end_speed[0])) > 1e-6:
+        if moves:
+            table = MoveTable.of(moves)
+            v = track.evaluate(table.start - 1e-12)[1] / spr
+            moving = np.abs(v) > 1e-9
+            bad = table.preset & moving
+            bad |= ~table.preset & (table.velocity > 0) & moving & (v * table.direction < 0)
+            d = np.abs(table.steps) / spr
+            peak = np.minimum(table.velocity, np.sqrt(table.accel * d))
+            safe_peak = np.where(peak > 0, peak, 1.0)
+            preset_time = np.where(peak > 0, peak / table.accel + d / safe_peak, 0.0)
+            ramp_time = np.abs(table.direction * table.velocity - v) / table.accel
+            busy = table.start + np.where(table.preset, preset_time, ramp_time)
+            bad[:-1] |= table.start[1:] < busy[:-1] - TIME_EPS
+            for index in np.nonzero(bad)[0]:
+                _check_step(moves, int(index), float(v[index]), spr)
+        _check_end(plan, leg)
+
+
+def _check_step(moves: tuple[IndexerMove, ...], index: int, v: float, spr: int) -> None:
+    """The scalar form of :func:`check_sequence` for one move: raises with the reason."""
+    move = moves[index]
+    leg, t = move.leg, move.start
+    if move.mode == "MN" and abs(v) > 1e-9:
+        raise _refuse(
+            f"leg {leg} starts a normal-mode move at t = {t:.2f} s while moving at "
+            f"{v:.2f} rev/s; a preset move starts from rest",
+            leg=leg,
+            limit="at_rest",
+            value=v,
+            bound=0.0,
+            time=t,
+        )
+    if move.mode == "MC" and move.velocity > 0 and abs(v) > 1e-9 and v * move.direction < 0:
+        raise _refuse(
+            f"leg {leg} reverses at t = {t:.2f} s while moving at {abs(v):.2f} rev/s; "
+            "H takes effect only from rest",
+            leg=leg,
+            limit="direction",
+            value=v,
+            bound=0.0,
+            time=t,
+        )
+    if index + 1 < len(moves):
+        following = moves[index + 1].start
+        busy = _busy_until(move, v, spr)
+        if following < busy - TIME_EPS:
             raise _refuse(
-                f"leg {leg} is still moving at the end of the plan (t = {plan.duration:.2f} s)",
+                f"leg {leg}: the move at t = {t:.2f} s needs until t = {busy:.3f} s but "
+                f"the next G comes at t = {following:.3f} s",
                 leg=leg,
-                limit="at_rest",
-                value=float(end_speed[0]) / spr,
-                bound=0.0,
-                time=plan.duration,
+                limit="cutoff",
+                value=following,
+                bound=busy,
+                time=t,
             )
-        reached = int(whole_steps(track.final_position))
-        target = plan.final_steps[leg - 1]
-        if reached != target:
-            raise _refuse(
-                f"leg {leg} ends {reached - target:+d} steps from its target ({target:+d} steps)",
-                leg=leg,
-                limit="final_steps",
-                value=float(reached),
-                bound=float(target),
-                time=plan.duration,
-            )
+
+
+def _check_end(plan: Plan, leg: int) -> None:
+    """Leg ``leg`` ends at rest, on its target in whole steps."""
+    spr = plan.indexer.steps_per_rev
+    track = plan.leg_track(leg)
+    _, end_speed = track.evaluate(np.array([plan.duration + 1.0]))
+    if abs(float(end_speed[0])) > 1e-6:
+        raise _refuse(
+            f"leg {leg} is still moving at the end of the plan (t = {plan.duration:.2f} s)",
+            leg=leg,
+            limit="at_rest",
+            value=float(end_speed[0]) / spr,
+            bound=0.0,
+            time=plan.duration,
+        )
+    reached = int(whole_steps(track.final_position))
+    target = plan.final_steps[leg - 1]
+    if reached != target:
+        raise _refuse(
+            f"leg {leg} ends {reached - target:+d} steps from its target ({target:+d} steps)",
+            leg=leg,
+            limit="final_steps",
+            value=float(reached),
+            bound=float(target),
+            time=plan.duration,
+        )
 
 
 def _busy_until(move: IndexerMove, v0: float, spr: int) -> float:
     """When the indexer's buffer moves on after ``move``'s G: the end of a preset move, the end
     of a continuous-mode ramp."""
-    from .motion import PresetProfile
-
     if move.mode == "MN":
         return (
             move.start + PresetProfile((move.steps or 0) / spr, move.accel, move.velocity).duration
@@ -226,25 +304,28 @@ def check_line(plan: Plan, line: LineModel) -> float:
     Set-ups go in order, each no earlier than its ``after`` and completely by its ``due``; each
     G goes exactly at its due time, so the line must be free then. Times count the reserve.
     """
+    per_char = line.char_time / line.budget
     cursor = 0.0
     window = 0.0
     slack = math.inf
     for command in plan.commands:
-        cost = line.send_time(command.nbytes)
+        cost = (len(command.text) + 1) * per_char
+        due = command.due
         if command.go:
-            late = cursor - command.due
-            slack = min(slack, -late)
-            if late > TIME_EPS:
-                _line_refusal(plan, line, command.due, cursor - window, command.due - window)
-            cursor = command.due + cost
-            window = cursor
+            start = due
+            late = cursor - due
+            done = cursor
         else:
-            start = max(cursor, command.after)
-            cursor = start + cost
-            late = cursor - command.due
-            slack = min(slack, -late)
-            if late > TIME_EPS:
-                _line_refusal(plan, line, command.due, cursor - window, command.due - window)
+            start = cursor if cursor > command.after else command.after
+            late = start + cost - due
+            done = start + cost
+        if late > TIME_EPS:
+            _line_refusal(plan, line, due, done - window, due - window)
+        if -late < slack:
+            slack = -late
+        cursor = start + cost
+        if command.go:
+            window = cursor
     return slack
 
 
@@ -344,7 +425,7 @@ def validate(
     rate = (simulation.times.size - 1) / span if span > 0 else math.inf
     if rate < min(rate_hz, MIN_RATE_HZ) - 1e-6:
         raise ValueError(f"the simulation samples at {rate:.1f} Hz; validation needs ≥ 100 Hz")
-    check_commands(plan)
+    check_commands(plan, geometry.unit)
     check_sequence(plan)
     slack = check_line(plan, line)
     check_motion(plan, geometry, simulation)

@@ -145,7 +145,7 @@ class _Unit:
     last_go_due: float = 0.0
 
 
-@dataclass
+@dataclass(slots=True)
 class _Setup:
     leg: int
     text: str
@@ -193,11 +193,17 @@ class StreamBuilder:
         self._late: list[tuple[float, float]] = []
         self.cursor = 0.0
         self.offset: float | None = None
+        self._numbers: dict[float, str] = {}
+        self._per_char = line.char_time / line.budget
 
     # -- set-ups --------------------------------------------------------------------------------
 
     def _number(self, value: float) -> str:
-        return format_number(value, self.indexer.decimals, shortest=self.style.shortest)
+        text = self._numbers.get(value)
+        if text is None:
+            text = format_number(value, self.indexer.decimals, shortest=self.style.shortest)
+            self._numbers[value] = text
+        return text
 
     def prepare(
         self,
@@ -268,9 +274,9 @@ class StreamBuilder:
         return texts
 
     def _send(self, setup: _Setup) -> None:
-        start = max(self.cursor, setup.after)
+        start = self.cursor if self.cursor > setup.after else setup.after
         setup.sent = start
-        self.cursor = start + self.line.send_time(len(setup.text) + 1)
+        self.cursor = start + (len(setup.text) + 1) * self._per_char
         self._sent.append(setup)
         self._open[setup.leg].append(setup)
 
@@ -279,15 +285,12 @@ class StreamBuilder:
         needed = [s for leg in legs for s in self._queue[leg]]
         for leg in legs:
             self._queue[leg] = []
-        if deadline is not None:
-            spare = (
-                deadline - self.cursor - sum(self.line.send_time(len(s.text) + 1) for s in needed)
-            )
-            others = sorted(
-                (leg for leg in LEGS if self._queue[leg]), key=lambda leg: self._hint.get(leg, 0.0)
-            )
-            for leg in others:
-                cost = sum(self.line.send_time(len(s.text) + 1) for s in self._queue[leg])
+        others = [leg for leg in LEGS if self._queue[leg]]
+        if deadline is not None and others:
+            per_char = self._per_char
+            spare = deadline - self.cursor - sum((len(s.text) + 1) * per_char for s in needed)
+            for leg in sorted(others, key=lambda leg: self._hint.get(leg, 0.0)):
+                cost = sum((len(s.text) + 1) * per_char for s in self._queue[leg])
                 if cost > spare:
                     break
                 spare -= cost
