@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from api_harness import TOKEN, ServerProcess  # noqa: E402 - after the path set-up
+from api_harness import TOKEN, RawConnection, ServerProcess, poll_status  # noqa: E402
 
 from server.config import ConsoleConfig  # noqa: E402
 from server.console import PlanningError  # noqa: E402
@@ -80,20 +80,26 @@ def bench_plans(client: httpx.Client, repeats: int) -> dict[str, Any]:
     return out
 
 
-def bench_fk(client: httpx.Client, seconds: float) -> dict[str, Any]:
+async def _fk_requests(base_url: str, body: bytes, seconds: float) -> tuple[int, float]:
+    async with RawConnection(base_url) as connection:
+        count, started = 0, time.perf_counter()
+        while time.perf_counter() - started < seconds:
+            status, _ = await connection.request("POST", "/api/kinematics/forward", body)
+            assert status == 200
+            count += 1
+        return count, time.perf_counter() - started
+
+
+def bench_fk(base_url: str, seconds: float) -> dict[str, Any]:
+    """One client, back to back (a light hand-written client: the server is what is timed)."""
     config = ConsoleConfig()
     home = inverse_kinematics(config.geometry, config.geometry.home)
     rng = np.random.default_rng(1)
     out: dict[str, Any] = {}
     for batch in (1, 1000):
         lengths = home + rng.uniform(-0.5, 0.5, (batch, 6))
-        body = {"lengths": lengths.tolist()}
-        count, started = 0, time.perf_counter()
-        while time.perf_counter() - started < seconds:
-            response = client.post("/api/kinematics/forward", json=body)
-            assert response.status_code == 200, response.text
-            count += 1
-        elapsed = time.perf_counter() - started
+        body = json.dumps({"lengths": lengths.tolist()}).encode()
+        count, elapsed = asyncio.run(_fk_requests(base_url, body, seconds))
         direct = min(_time(forward_kinematics, config.geometry, lengths) for _ in range(5))
         out[f"batch_{batch}"] = {
             "requests_per_s": count / elapsed,
@@ -111,34 +117,26 @@ def _time(fn: Any, *args: Any) -> float:
     return time.perf_counter() - started
 
 
-async def _poller(client: httpx.AsyncClient, until: float, latencies: list[float]) -> None:
-    while time.monotonic() < until:
-        started = time.perf_counter()
-        await client.get("/api/status")
-        latencies.append(time.perf_counter() - started)
-
-
-async def _estops(client: httpx.AsyncClient, count: int, gap: float) -> list[float]:
+async def _estops(base_url: str, count: int, gap: float) -> list[float]:
     latencies = []
-    for _ in range(count):
-        started = time.perf_counter()
-        response = await client.post("/api/estop")
-        latencies.append(time.perf_counter() - started)
-        assert response.status_code == 200, response.text
-        await asyncio.sleep(gap)  # spaced presses, each meeting the load afresh
+    async with RawConnection(base_url) as connection:
+        for _ in range(count):
+            started = time.perf_counter()
+            status, _ = await connection.request("POST", "/api/estop")
+            latencies.append(time.perf_counter() - started)
+            assert status == 200
+            await asyncio.sleep(gap)  # spaced presses, each meeting the load afresh
     return latencies
 
 
 async def _estop_load(base_url: str, clients: int, seconds: float, presses: int) -> dict[str, Any]:
-    limits = httpx.Limits(max_connections=clients + 2)
-    async with httpx.AsyncClient(base_url=base_url, headers=HEADERS, limits=limits) as client:
-        idle = await _estops(client, presses, 0.01)
-        polls: list[float] = []
-        until = time.monotonic() + seconds
-        pollers = [asyncio.create_task(_poller(client, until, polls)) for _ in range(clients)]
-        await asyncio.sleep(seconds / 5)
-        loaded = await _estops(client, presses, seconds / (2 * presses))
-        await asyncio.gather(*pollers)
+    idle = await _estops(base_url, presses, 0.01)
+    polls: list[float] = []
+    until = time.monotonic() + seconds
+    pollers = [asyncio.create_task(poll_status(base_url, until, polls)) for _ in range(clients)]
+    await asyncio.sleep(seconds / 5)
+    loaded = await _estops(base_url, presses, seconds / (2 * presses))
+    await asyncio.gather(*pollers)
     return {
         "clients": clients,
         "estop_idle": ms(idle),
@@ -160,10 +158,8 @@ def main() -> int:
         try:
             server.ready()
             with httpx.Client(base_url=server.base_url, headers=HEADERS, timeout=60) as client:
-                result = {
-                    "plans": bench_plans(client, repeats),
-                    "fk": bench_fk(client, seconds),
-                }
+                result = {"plans": bench_plans(client, repeats)}
+            result["fk"] = bench_fk(server.base_url, seconds)
             result["estop"] = asyncio.run(
                 _estop_load(server.base_url, clients=50, seconds=seconds, presses=20)
             )

@@ -328,12 +328,14 @@ class RawConnection:
             with contextlib.suppress(ConnectionError):
                 await self.writer.wait_closed()
 
-    async def request(self, method: str, path: str) -> tuple[int, bytes]:
-        """Status code and body of one request without a body."""
+    async def request(self, method: str, path: str, body: bytes = b"") -> tuple[int, bytes]:
+        """Status code and body of one request (``body`` is sent as JSON)."""
         assert self.reader is not None and self.writer is not None
         self.writer.write(
             f"{method} {path} HTTP/1.1\r\nHost: {self.host}\r\n"
-            f"Authorization: Bearer {self.token}\r\nContent-Length: 0\r\n\r\n".encode()
+            f"Authorization: Bearer {self.token}\r\nContent-Type: application/json\r\n"
+            f"Content-Length: {len(body)}\r\n\r\n".encode()
+            + body
         )
         await self.writer.drain()
         head = await self.reader.readuntil(b"\r\n\r\n")

@@ -5,10 +5,22 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import Depends, Request
+from fastapi.responses import Response
+from pydantic import BaseModel
 
 from ..auth import require_token, require_token_or_query
 from ..console import Console
 from ..schemas import ErrorOut
+
+
+def json_response(model: type[BaseModel], content: Any, status_code: int = 200) -> Response:
+    """A large answer validated against its model and serialised by pydantic's own encoder.
+
+    FastAPI would validate, then encode with the standard library: three times slower on a
+    1,000-pose or 2,000-point answer. NaN and infinity are refused by the models as there.
+    """
+    text = model.model_validate(content).model_dump_json()
+    return Response(text, status_code=status_code, media_type="application/json")
 
 
 def get_console(request: Request) -> Console:

@@ -9,7 +9,7 @@ from fastapi.responses import PlainTextResponse, Response
 
 from ..schemas import MAX_ID, ErrorOut, PlanListItem, PlanOut, PlanRequest, RunOut
 from ..store import PlanRecord
-from .deps import BODY_ERRORS, ERRORS, PROTECTED, PROTECTED_LINK, ConsoleDep
+from .deps import BODY_ERRORS, ERRORS, PROTECTED, PROTECTED_LINK, ConsoleDep, json_response
 
 #: Ids are SQLite integers: anything larger cannot exist.
 PlanId = Annotated[int, Path(ge=1, le=MAX_ID)]
@@ -40,10 +40,10 @@ def plan_out(record: PlanRecord) -> dict[str, Any]:
     dependencies=PROTECTED,
     responses={**BODY_ERRORS, 422: {"model": ErrorOut, "description": "invalid or infeasible"}},
 )
-def create_plan(body: PlanRequest, console: ConsoleDep) -> dict[str, Any]:
+def create_plan(body: PlanRequest, console: ConsoleDep) -> Response:
     """Plan a path (or a study case); refused with the leg, time, value and limit if infeasible."""
     request = body.model_dump(exclude_none=True, exclude={"name"})
-    return plan_out(console.create_plan(request, name=body.name))
+    return json_response(PlanOut, plan_out(console.create_plan(request, name=body.name)), 201)
 
 
 @router.get("", response_model=list[PlanListItem], dependencies=PROTECTED)
@@ -57,8 +57,8 @@ def list_plans(
 
 
 @router.get("/{plan_id}", response_model=PlanOut, responses=NOT_FOUND, dependencies=PROTECTED)
-def get_plan(plan_id: PlanId, console: ConsoleDep) -> dict[str, Any]:
-    return plan_out(console.get_plan(plan_id))
+def get_plan(plan_id: PlanId, console: ConsoleDep) -> Response:
+    return json_response(PlanOut, plan_out(console.get_plan(plan_id)))
 
 
 @router.get(
