@@ -31,7 +31,13 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from api_harness import TOKEN, RawConnection, ServerProcess, poll_status  # noqa: E402
+from api_harness import (  # noqa: E402 - after the path set-up
+    TOKEN,
+    RawConnection,
+    ServerProcess,
+    poll_status,
+    press_estop,
+)
 
 from server.config import ConsoleConfig  # noqa: E402
 from server.console import PlanningError  # noqa: E402
@@ -117,25 +123,13 @@ def _time(fn: Any, *args: Any) -> float:
     return time.perf_counter() - started
 
 
-async def _estops(base_url: str, count: int, gap: float) -> list[float]:
-    latencies = []
-    async with RawConnection(base_url) as connection:
-        for _ in range(count):
-            started = time.perf_counter()
-            status, _ = await connection.request("POST", "/api/estop")
-            latencies.append(time.perf_counter() - started)
-            assert status == 200
-            await asyncio.sleep(gap)  # spaced presses, each meeting the load afresh
-    return latencies
-
-
 async def _estop_load(base_url: str, clients: int, seconds: float, presses: int) -> dict[str, Any]:
-    idle = await _estops(base_url, presses, 0.01)
+    idle, _ = await press_estop(base_url, presses, 0.01)
     polls: list[float] = []
     until = time.monotonic() + seconds
     pollers = [asyncio.create_task(poll_status(base_url, until, polls)) for _ in range(clients)]
     await asyncio.sleep(seconds / 5)
-    loaded = await _estops(base_url, presses, seconds / (2 * presses))
+    loaded, _ = await press_estop(base_url, presses, seconds / (2 * presses))
     await asyncio.gather(*pollers)
     return {
         "clients": clients,

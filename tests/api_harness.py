@@ -359,6 +359,23 @@ async def poll_status(base_url: str, until: float, latencies: list[float]) -> No
             assert status == 200
 
 
+async def press_estop(
+    base_url: str, count: int, gap: float
+) -> tuple[list[float], list[dict[str, Any]]]:
+    """POST /api/estop ``count`` times, ``gap`` seconds apart: latencies and answers."""
+    latencies: list[float] = []
+    answers: list[dict[str, Any]] = []
+    async with RawConnection(base_url) as connection:
+        for _ in range(count):
+            started = time.perf_counter()
+            status, body = await connection.request("POST", "/api/estop")
+            latencies.append(time.perf_counter() - started)
+            assert status == 200
+            answers.append(json.loads(body))
+            await asyncio.sleep(gap)  # spaced presses, each meeting the load afresh
+    return latencies, answers
+
+
 def server_fixture(name: str, **options: Any) -> Any:
     """A module-scoped fixture: one ``stewart serve`` for the module's tests, stopped after."""
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import csv
 import io
-import json
 import os
 import signal
 import threading
@@ -22,11 +21,11 @@ from typing import Any
 import httpx
 import pytest
 from api_harness import (
-    RawConnection,
     ServerProcess,
     execute_and_follow,
     pid_alive,
     poll_status,
+    press_estop,
     server_fixture,
 )
 
@@ -151,16 +150,7 @@ async def _estop_under_load(base_url: str, clients: int, presses: int) -> dict[s
     until = time.monotonic() + 0.5 + presses * 0.05 + 0.5
     pollers = [asyncio.create_task(poll_status(base_url, until, polls)) for _ in range(clients)]
     await asyncio.sleep(0.5)  # let the load build before the stop is pressed
-    estops: list[float] = []
-    answers: list[dict[str, Any]] = []
-    async with RawConnection(base_url) as connection:
-        for _ in range(presses):
-            started = time.perf_counter()
-            status, body = await connection.request("POST", "/api/estop")
-            estops.append(time.perf_counter() - started)
-            assert status == 200
-            answers.append(json.loads(body))
-            await asyncio.sleep(0.05)  # spaced presses, each meeting the load afresh
+    estops, answers = await press_estop(base_url, presses, 0.05)
     await asyncio.gather(*pollers)
     estops.sort()
     polls.sort()
