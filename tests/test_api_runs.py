@@ -31,25 +31,13 @@ from api_harness import (
 
 pytestmark = pytest.mark.integration
 
-server = server_fixture("runs", time_scale=5.0)
+#: 38400 baud: the circle's 100 continuous-mode segments need more line time than 9600 baud
+#: has (its plan is refused there, as PROTOCOL.md requires; test_api_schema and
+#: test_api_restart plan and run at 9600).
+BAUD = 38400
+server = server_fixture("runs", time_scale=5.0, extra_args=("--baud", str(BAUD)))
 
-#: Each study case at a baud its plan fits: the circle's 100 continuous-mode segments need more
-#: line time than 9600 baud has (the planner refuses it there, as PROTOCOL.md requires).
-CASES = (("triangle", 9600), ("circle", 38400), ("spiral", 9600))
-
-
-def ensure_baud(server: ServerProcess, baud: int) -> None:
-    """Configure the line's baud; the worker (and emulator) restart with it."""
-    with server.client() as c:
-        if c.get("/api/status").json()["state"] in ("fault", "estopped"):
-            c.post("/api/reset").raise_for_status()
-        config = c.get("/api/config").json()
-        if config["serial"]["baud"] == baud:
-            return
-        pid = c.get("/api/status").json()["worker"]["pid"]
-        config["serial"]["baud"] = baud
-        assert c.put("/api/config", json=config).status_code == 200
-    server.wait_status(lambda s: s["worker"]["pid"] not in (None, pid) and s["state"] == "unhomed")
+CASES = ("triangle", "circle", "spiral")
 
 
 def plan_case(server: ServerProcess, case: str) -> dict[str, Any]:
@@ -75,9 +63,8 @@ def check_plan_shape(plan: dict[str, Any]) -> None:
     assert plan["summary"]["duration_s"] == pytest.approx(plan["velocity"]["t"][-1], abs=0.05)
 
 
-@pytest.mark.parametrize(("case", "baud"), CASES)
-def test_study_case_runs_to_completion(server: ServerProcess, case: str, baud: int) -> None:
-    ensure_baud(server, baud)
+@pytest.mark.parametrize("case", CASES)
+def test_study_case_runs_to_completion(server: ServerProcess, case: str) -> None:
     plan = plan_case(server, case)
     check_plan_shape(plan)
     server.homed()
@@ -113,7 +100,6 @@ def test_study_case_runs_to_completion(server: ServerProcess, case: str, baud: i
 
 
 def test_two_executes_at_once_exactly_one_starts(server: ServerProcess) -> None:
-    ensure_baud(server, 9600)
     plan = plan_case(server, "triangle")
     server.homed()
     barrier = threading.Barrier(2)
@@ -217,6 +203,7 @@ def test_a_configuration_change_restarts_the_line(server: ServerProcess) -> None
         same = c.put("/api/config", json=config)
         assert same.status_code == 200
         assert c.get("/api/status").json()["worker"]["pid"] == status["worker"]["pid"]
+        assert config["serial"]["baud"] == BAUD
         changed = {**config, "serial": {**config["serial"], "baud": 19200}}
         assert c.put("/api/config", json=changed).json()["serial"]["baud"] == 19200
     restarted = server.wait_status(
