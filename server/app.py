@@ -235,5 +235,5 @@ def create_app(
     if web_dir is not None and web_dir.is_dir():
         # Last: the page and its assets at "/" (no token; the page asks for it).
         app.mount("/", StaticFiles(directory=web_dir, html=True, check_dir=False), name="web")
-    app.add_middleware(BodyLimit, limit=max_body_bytes)  # type: ignore[arg-type]
+    app.add_middleware(BodyLimit, limit=max_body_bytes)
     return app

@@ -991,16 +991,16 @@ class Console:
             t = float(event["t"])
             run.t = max(run.t, t)
             pose = self._pose
-            gripper = None
+            gripper: list[float] | None = None
             if pose is not None:
-                gripper = payload_to_gripper(self.config.geometry, pose)[:3]
+                gripper = payload_to_gripper(self.config.geometry, pose)[:3].tolist()
             self.store.add_sample(run_id, t, steps, lengths, gripper)
         message: dict[str, Any] = {
             "type": "sample",
             "run_id": run_id,
             "t": t,
             "lengths": lengths,
-            "gripper": None if gripper is None else [float(v) for v in gripper],
+            "gripper": gripper,
         }
         self.hub.publish(message)
         if pose is not None:

@@ -81,7 +81,7 @@ class InverseRequest(Strict):
 
     poses: Annotated[list[Pose], Field(min_length=1, max_length=MAX_BATCH)]
     frame: Literal["payload", "gripper"] = Field(
-        "payload", description="whose pose is given: the payload's {P} or the gripper's {G}"
+        default="payload", description="whose pose is given: the payload's {P} or the gripper's {G}"
     )
 
 
@@ -305,7 +305,7 @@ class RunDetail(RunOut):
 
 class HomeRequest(Strict):
     mode: Literal["switches", "set"] = Field(
-        "switches",
+        default="switches",
         description='"switches": go to the home switches; "set": take the current position as home',
     )
 

@@ -408,7 +408,8 @@ class Store:
         limit: int = 1000,
     ) -> list[dict[str, Any]]:
         """Log lines in order, optionally of one run and some kinds, after ``after_id``."""
-        clauses, args = ["id > ?"], [after_id]
+        clauses: list[str] = ["id > ?"]
+        args: list[Any] = [after_id]
         if run_id is not None:
             clauses.append("run_id = ?")
             args.append(run_id)

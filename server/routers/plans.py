@@ -15,7 +15,9 @@ from .deps import BODY_ERRORS, ERRORS, PROTECTED, PROTECTED_LINK, ConsoleDep, js
 PlanId = Annotated[int, Path(ge=1, le=MAX_ID)]
 
 router = APIRouter(prefix="/api/plans", tags=["plans"], responses=ERRORS)
-NOT_FOUND = {404: {"model": ErrorOut, "description": "no such plan"}}
+NOT_FOUND: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorOut, "description": "no such plan"}
+}
 
 
 def plan_item(record: PlanRecord) -> dict[str, Any]:

@@ -18,7 +18,9 @@ from .deps import ERRORS, PROTECTED, PROTECTED_LINK, ConsoleDep
 RunId = Annotated[int, Path(ge=1, le=MAX_ID)]
 
 router = APIRouter(prefix="/api/runs", tags=["runs"], responses=ERRORS)
-NOT_FOUND = {404: {"model": ErrorOut, "description": "no such run"}}
+NOT_FOUND: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorOut, "description": "no such run"}
+}
 
 
 def _column(values: Any) -> list[float | None]:
