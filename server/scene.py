@@ -46,9 +46,10 @@ log = logging.getLogger("stewart.scene")
 FloatArray = NDArray[np.float64]
 
 #: Most live frames per second while executing (the worker samples faster than this).
-LIVE_RATE_HZ = 30.0
-#: Preview frames per second (drawn only while a viewer is connected).
-PREVIEW_RATE_HZ = 20.0
+LIVE_RATE_HZ = 25.0
+#: Preview frames per second (drawn only while a viewer is connected). Each frame is a render
+#: in every viewer, which costs a machine without a GPU dearly: the preview is a sketch.
+PREVIEW_RATE_HZ = 10.0
 #: Actual-path updates per second: each resends only the newest chunk.
 TRAIL_RATE_HZ = 10.0
 #: Segments per actual-path node; a full chunk is never sent again.
@@ -61,6 +62,9 @@ INBOX_LIMIT = 10_000
 PREVIEW_MAX_FRAMES = 3000
 #: The preview rests this long at the plan's end before it starts again.
 PREVIEW_HOLD_S = 1.0
+#: Times the preview plays before it rests at the plan's end (again for a new plan, after a
+#: run, and when a viewer connects): an endless loop would keep every viewer rendering.
+PREVIEW_PLAYS = 3
 #: Points of the planned path drawn (the path is sampled uniformly in time, knots kept).
 PLANNED_POINTS = 2000
 #: Plans whose drawn path is kept, so a run of an older plan still shows its path.
@@ -174,10 +178,13 @@ class Preview:
     def duration(self) -> float:
         return float(self.times[-1]) if self.times.size else 0.0
 
-    def frame_at(self, elapsed: float) -> int:
-        """The frame to show ``elapsed`` seconds after the preview started (it loops)."""
+    def frame_at(self, elapsed: float, plays: int = PREVIEW_PLAYS) -> int:
+        """The frame to show ``elapsed`` seconds after the preview started: it plays ``plays``
+        times, then stays on the last frame."""
         period = self.duration + PREVIEW_HOLD_S
-        t = elapsed % period if period > 0 else 0.0
+        if period <= 0 or elapsed >= plays * period:
+            return self.times.size - 1
+        t = elapsed % period
         return int(min(np.searchsorted(self.times, t, side="right") - 1, self.times.size - 1))
 
 
@@ -453,7 +460,10 @@ class Scene:
         self._frames: deque[float] = deque(maxlen=256)
         self.live_frames = 0
         self.preview_frames = 0
+        self._replay = threading.Event()
         self._build()
+        # A viewer that connects sees the preview from its start.
+        self.server.on_client_connect(lambda _client: self._replay.set())
         self._thread: threading.Thread | None = None
         if start:
             self._thread = threading.Thread(target=self._run, name="scene-render", daemon=True)
@@ -602,7 +612,10 @@ class Scene:
         previewing = self._preview is not None and state in ("idle", "unhomed")
         mode = "live" if executing else ("preview" if previewing else "idle")
         with self.server.atomic():
-            if mode != self._mode:
+            replay = self._replay.is_set()
+            if replay:
+                self._replay.clear()
+            if mode != self._mode or (replay and mode == "preview"):
                 self.ghost.set_visible(mode == "preview")
                 if mode == "preview":
                     self._preview_started = now
@@ -730,8 +743,9 @@ class Scene:
         self, mode: str, run_id: int | None, sample: tuple[int, float, Any, Any] | None
     ) -> None:
         if mode == "live":
+            # No running clock here: a label is page layout in the viewer, dear at 25 Hz.
             t = 0.0 if sample is None else sample[1]
-            text = f"run {run_id} · t = {t:.1f} s" if t >= 0 else f"run {run_id} · to the start"
+            text = f"run {run_id}" if t >= 0 else f"run {run_id} · to the start"
         elif mode == "preview" and self._preview is not None:
             text = f"preview of plan {self._preview.plan_id} ({self._preview.duration:.1f} s)"
         elif self._shown_plan is not None:

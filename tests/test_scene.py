@@ -16,7 +16,10 @@ import viser.transforms as vtf
 
 from server.config import ConsoleConfig
 from server.scene import (
+    PREVIEW_HOLD_S,
+    PREVIEW_PLAYS,
     TRAIL_CHUNK,
+    Preview,
     Scene,
     leg_segments,
     polyline_segments,
@@ -102,6 +105,18 @@ def test_polyline_segments() -> None:
     assert open_.shape == (3, 2, 3) and closed.shape == (4, 2, 3)
     assert (open_[1:, 0] == open_[:-1, 1]).all()
     assert (closed[-1, 1] == points[0]).all()
+
+
+def test_preview_plays_a_few_times_then_rests_at_the_end() -> None:
+    times = np.linspace(0.0, 10.0, 101)
+    preview = Preview(1, times, np.zeros((101, 6)), np.zeros((101, 6)))
+    period = 10.0 + PREVIEW_HOLD_S
+    assert preview.frame_at(0.0) == 0
+    assert preview.frame_at(5.05) == 50
+    assert preview.frame_at(10.5) == 100  # holding at the end
+    assert preview.frame_at(period + 2.0) == 20  # the second play
+    assert preview.frame_at(PREVIEW_PLAYS * period + 3.0) == 100  # done: resting
+    assert preview.frame_at(1e6) == 100
 
 
 def test_scene_holds_the_platform_and_the_planned_path(scene: Scene, triangle: Plan) -> None:
@@ -203,7 +218,7 @@ def test_no_preview_motion_after_an_emergency_stop(scene: Scene, triangle: Plan)
 
 
 def test_render_rate_is_bounded_and_the_sink_never_waits(triangle: Plan) -> None:
-    scene = Scene(GEOMETRY, host="127.0.0.1", port=0, live_rate_hz=30.0)
+    scene = Scene(GEOMETRY, host="127.0.0.1", port=0, live_rate_hz=25.0)
     try:
         scene.on_plan(1, triangle, {})
         scene.on_state(executing(1, 1))
@@ -211,7 +226,7 @@ def test_render_rate_is_bounded_and_the_sink_never_waits(triangle: Plan) -> None
         lengths = triangle.leg_lengths(times)
         poses = forward_kinematics(GEOMETRY, lengths, initial=GEOMETRY.home).poses.tolist()
         lengths_list = lengths.tolist()
-        # 300 samples a second with their poses, as the console sends them: ten times what
+        # 300 samples a second with their poses, as the console sends them: twelve times what
         # the scene draws.
         started = time.perf_counter()
         slowest = 0.0
@@ -223,7 +238,7 @@ def test_render_rate_is_bounded_and_the_sink_never_waits(triangle: Plan) -> None
             slowest = max(slowest, time.perf_counter() - before)
         elapsed = time.perf_counter() - started
         frames = scene.live_frames
-        assert frames <= 30.0 * elapsed + 3  # bounded: most samples were superseded
+        assert frames <= 25.0 * elapsed + 3  # bounded: most samples were superseded
         assert frames >= 20.0 * elapsed  # and never below 20 frames a second
         assert slowest < 0.05
         # Flooded, the sink still only stores: it never waits for a frame.

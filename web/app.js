@@ -746,6 +746,7 @@ function drawPlot(node, { series, xLabel, yLabel, equal = false, cursor = null, 
   node.setAttribute("viewBox", `0 0 ${W} ${H}`);
   const m = { l: 54, r: 10, t: 24, b: 34 };
   node.replaceChildren();
+  node.plot = null;
   const drawn = series.filter((s) => s.x.length > 0);
   let xr = extent(drawn, "x");
   let yr = extent(drawn, "y");
@@ -787,29 +788,20 @@ function drawPlot(node, { series, xLabel, yLabel, equal = false, cursor = null, 
   defs.append(clip);
   node.append(defs);
   const lines = svg("g", { "clip-path": `url(#${clipId})` });
-  for (const s of drawn) {
-    let d = "";
-    let pen = false;
-    let count = 0;
-    for (let i = 0; i < s.x.length; i += 1) {
-      const x = s.x[i];
-      const y = s.y[i];
-      if (x === null || y === null || !Number.isFinite(x) || !Number.isFinite(y)) {
-        pen = false;
-        continue;
-      }
-      d += `${pen ? "L" : "M"}${sx(x).toFixed(1)},${sy(y).toFixed(1)}`;
-      pen = true;
-      count += 1;
-    }
+  const paths = {};
+  for (const s of series) {
+    const { d, count } = pathData(s, sx, sy);
     const attrs = { class: "series", d, stroke: s.color, "stroke-width": s.width || 1.5, "data-series": s.name, "data-points": count };
     if (s.dash) attrs["stroke-dasharray"] = s.dash;
-    lines.append(svg("path", attrs));
+    paths[s.name] = svg("path", attrs);
+    lines.append(paths[s.name]);
   }
-  if (cursor !== null && cursor >= xr[0] && cursor <= xr[1]) {
-    lines.append(svg("line", { class: "cursor", x1: sx(cursor), x2: sx(cursor), y1: m.t, y2: m.t + ph }));
-  }
+  const marker = svg("line", { class: "cursor", y1: m.t, y2: m.t + ph, visibility: "hidden" });
+  lines.append(marker);
   node.append(lines);
+  // Kept so live updates move the cursor and extend a series without drawing it all again.
+  node.plot = { sx, sy, xr, paths, marker };
+  moveCursor(node, cursor);
   const legend = svg("g", { class: "legend" });
   let lx = m.l + 8;
   for (const s of series) {
@@ -821,14 +813,62 @@ function drawPlot(node, { series, xLabel, yLabel, equal = false, cursor = null, 
   node.append(legend);
 }
 
+function pathData(s, sx, sy) {
+  let d = "";
+  let pen = false;
+  let count = 0;
+  for (let i = 0; i < s.x.length; i += 1) {
+    const x = s.x[i];
+    const y = s.y[i];
+    if (x === null || y === null || !Number.isFinite(x) || !Number.isFinite(y)) {
+      pen = false;
+      continue;
+    }
+    d += `${pen ? "L" : "M"}${sx(x).toFixed(1)},${sy(y).toFixed(1)}`;
+    pen = true;
+    count += 1;
+  }
+  return { d, count };
+}
+
+function moveCursor(node, at) {
+  const plot = node.plot;
+  if (!plot) return;
+  const shown = at !== null && at >= plot.xr[0] && at <= plot.xr[1];
+  plot.marker.setAttribute("visibility", shown ? "visible" : "hidden");
+  if (shown) {
+    const x = plot.sx(at).toFixed(1);
+    plot.marker.setAttribute("x1", x);
+    plot.marker.setAttribute("x2", x);
+  }
+}
+
+function runTime() {
+  const p = ui.plan;
+  return ui.run && isActive(ui.run.state) && p && ui.run.plan_id === p.id ? ui.run.t : null;
+}
+
+// While a run goes on only the time cursor and the actual path change.
+function updateLive() {
+  moveCursor($("#plot-velocity"), runTime());
+  const xy = $("#plot-xy");
+  const path = xy.plot && xy.plot.paths.actual;
+  if (!path || (ui.actual.x.length && path.getAttribute("data-points") === "0")) {
+    drawPlots(); // the first actual points: the legend gains its entry
+    return;
+  }
+  const { d, count } = pathData(ui.actual, xy.plot.sx, xy.plot.sy);
+  path.setAttribute("d", d);
+  path.setAttribute("data-points", count);
+}
+
 function drawPlots() {
   const p = ui.plan;
   const unit = ui.unit;
   const velocity = p
     ? p.velocity.legs.map((values, leg) => ({ name: `leg${leg + 1}`, label: `${leg + 1}`, x: p.velocity.t, y: values, color: LEG_COLORS[leg], width: 1.4 }))
     : [];
-  const t = ui.run && isActive(ui.run.state) && p && ui.run.plan_id === p.id ? ui.run.t : null;
-  drawPlot($("#plot-velocity"), { series: velocity, xLabel: "t (s)", yLabel: "leg velocity (rev/s)", cursor: t });
+  drawPlot($("#plot-velocity"), { series: velocity, xLabel: "t (s)", yLabel: "leg velocity (rev/s)", cursor: runTime() });
   const xy = [];
   if (p) {
     xy.push({ name: "desired", label: "desired", x: p.desired.x, y: p.desired.y, color: "#9aa6b8", width: 1.2, dash: "5 4" });
@@ -838,13 +878,14 @@ function drawPlots() {
   drawPlot($("#plot-xy"), { series: xy, xLabel: `x (${unit})`, yLabel: `y (${unit})`, equal: true });
 }
 
-function scheduleRedraw() {
-  // Samples arrive far faster than anyone reads a plot: redraw a few times a second.
+function scheduleLive() {
+  // Samples arrive far faster than anyone reads a plot: update a few times a second.
   if (ui.redrawPending) return;
   ui.redrawPending = true;
   setTimeout(() => {
     ui.redrawPending = false;
-    drawPlots();
+    renderProgress();
+    updateLive();
   }, 200);
 }
 
@@ -926,8 +967,7 @@ function followProgress(progress) {
     approach_s: progress.approach_s,
     progress: progress.progress,
   });
-  renderProgress();
-  scheduleRedraw();
+  scheduleLive();
 }
 
 function renderProgress() {
@@ -1080,7 +1120,7 @@ function onSample(message) {
   ui.actual.x.push(message.gripper[0]);
   ui.actual.y.push(message.gripper[1]);
   if (ui.status) ui.status.lengths = message.lengths;
-  scheduleRedraw();
+  scheduleLive();
 }
 
 // -- live events -----------------------------------------------------------------------------
@@ -1200,7 +1240,10 @@ async function start() {
   select.value = PATHS.circle.planner;
   renderPlannerFields(select.value);
   drawPlots();
-  window.addEventListener("resize", scheduleRedraw);
+  window.addEventListener("resize", () => {
+    clearTimeout(ui.resizeTimer);
+    ui.resizeTimer = setTimeout(drawPlots, 150);
+  });
   setupScene();
   refreshHistory();
 }
