@@ -206,7 +206,7 @@ class LegTrack:
         speed = 0.0
         anchor = 0.0  # whole steps where the current motion from rest began
         spr = float(steps_per_rev)
-        starts = [m.start for m in moves[1:]] + [math.inf]
+        starts = [m.start for m in moves[1:]] + ([math.inf] if moves else [])
         for move, end in zip(moves, starts, strict=True):
             if move.mode == "MN":
                 # PresetProfile's trapezoid (triangle when V is not reached), in steps.

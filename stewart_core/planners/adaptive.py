@@ -473,6 +473,10 @@ def _build(
                 if worst <= tolerance or h <= floor * 1.0001 or (stop and h < 2 * floor):
                     break
                 h = _fit(h * max(0.5, 0.9 * (tolerance / worst) ** (1 / 3)), remaining, floor)
+            else:
+                # Out of tries: the values must be those of the step actually taken.
+                stop = h >= remaining - 1e-9
+                choice, nbytes = attempt(h, stop, resting, last and stop, A_PENALTY)
             if line.send_time(nbytes) > previous - go_time:
                 # This segment's commands go out during the one before: spare the A commands,
                 # then, if that is not enough, leave the legs that lose least as they are.

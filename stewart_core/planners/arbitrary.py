@@ -158,8 +158,14 @@ def plan(
                     # A moving leg cannot reverse (PROTOCOL: H waits for rest): stop instead.
                     v1, accel = 0.0, min(abs(v0) / (rho * duration), max_accel)
             velocity = indexer.quantize(abs(v1) / spr)
-            accel_q = grid_ceil(indexer, accel / spr)
             direction = 1 if v1 > 0 else -1 if v1 < 0 else (1 if v0 >= 0 else -1)
+            # A for the quantized V, rounded up: the ramp ends no later than the exact one.
+            ramp = abs(v1 - v0) / accel if accel > 0 else 0.0
+            change = abs(direction * velocity * spr - v0)
+            accel_q = grid_ceil(indexer, (change / ramp if ramp > 0 else accel) / spr)
+            if accel <= max_accel + 1e-9:
+                # Within the limit before rounding: stay there (the ramp lasts a little longer).
+                accel_q = min(accel_q, indexer.max_acceleration)
             builder.prepare(leg, "MC", accel_q, velocity, direction=direction, hint=clock)
         builder.go(LEGS, clock, strict=True)
         for leg in LEGS:

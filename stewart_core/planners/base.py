@@ -222,6 +222,9 @@ class StreamBuilder:
         it differs from the unit's. ``hint``: path time of the G that will use them (orders
         the early sending).
         """
+        # The values the unit will hold are the ones the text carries.
+        decimals = self.indexer.decimals
+        accel, velocity = round(accel, decimals), round(velocity, decimals)
         unit = self.units[leg]
         texts = self._texts(unit, leg, mode, accel, velocity, direction, steps)
         self._queue[leg].extend(_Setup(leg, text, unit.last_go_due) for text in texts)
@@ -232,6 +235,8 @@ class StreamBuilder:
         self, leg: int, mode: Mode, accel: float, velocity: float, direction: int = 1
     ) -> int:
         """Characters :meth:`prepare` would queue for these values (nothing is changed)."""
+        decimals = self.indexer.decimals
+        accel, velocity = round(accel, decimals), round(velocity, decimals)
         unit = replace(self.units[leg])
         return sum(len(t) + 1 for t in self._texts(unit, leg, mode, accel, velocity, direction))
 
