@@ -347,7 +347,7 @@ def test_beyond_the_stroke_is_refused_with_leg_time_value_limit() -> None:
 def test_too_short_segments_for_the_baud_are_refused() -> None:
     path = CASES["circle"].path
     plan = make_plan(path, GEOMETRY, INDEXER, {"name": "arbitrary", "n": 400})
-    with pytest.raises(WorkspaceError, match="line time.*9600 baud") as info:
+    with pytest.raises(WorkspaceError, match=r"line time.*9600 baud") as info:
         validate(plan, GEOMETRY)
     assert info.value.limit == "line_time" and info.value.time is not None
 
@@ -355,7 +355,7 @@ def test_too_short_segments_for_the_baud_are_refused() -> None:
 def test_too_fast_is_refused() -> None:
     path = LinePath(start=(0, 0, 24), end=(0, 0, 30), duration_s=1.2)
     plan = make_plan(path, GEOMETRY, INDEXER, {"name": "straight_line", "accel_fraction": 0.5})
-    with pytest.raises(WorkspaceError, match="speed max 25.00 rev/s") as info:
+    with pytest.raises(WorkspaceError, match=r"speed max 25\.00 rev/s") as info:
         validate(plan, GEOMETRY)
     assert info.value.limit == "speed"
 
@@ -397,7 +397,7 @@ def test_bad_planner_params(spec: dict[str, Any], field: str) -> None:
 def test_registry_loads_every_planner() -> None:
     for name in PLANNERS:
         module = load_planner(name)
-        assert module.NAME == name
+        assert name == module.NAME
         params = module.Params()
         assert parse_params(params.to_dict())[1] == params
 
