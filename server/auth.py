@@ -133,17 +133,21 @@ bearer_scheme = HTTPBearer(auto_error=False, description="the token `stewart ser
 query_scheme = APIKeyQuery(name="token", auto_error=False, description="for links and the page")
 
 
-def require_token(
+async def require_token(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)],
 ) -> None:
-    """Dependency of every protected route: Bearer header only."""
+    """Dependency of every protected route: Bearer header only.
+
+    ``async`` although it never waits: FastAPI runs a plain function in its thread pool, so
+    the emergency stop would queue behind whatever fills the pool.
+    """
     given = None if credentials is None else credentials.credentials
     if not token_matches(request.app.state.token, given):
         raise UNAUTHORIZED
 
 
-def require_token_or_query(
+async def require_token_or_query(
     request: Request,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)],
     token: Annotated[str | None, Depends(query_scheme)],

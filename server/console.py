@@ -58,6 +58,10 @@ PROGRESS_INTERVAL_S = 0.05
 #: Requests computing at once (planning, big kinematics batches, run errors). More would only
 #: queue on the GIL, and the event loop — status, emergency stop — would wait behind them.
 COMPUTE_SLOTS = 2
+#: How often the event thread copies the store's WAL into the database file.
+CHECKPOINT_INTERVAL_S = 5.0
+#: A rendered status is served until something changes, and never longer than this.
+STATUS_MAX_AGE_S = 0.25
 #: Link statistics reach subscribers at most this often.
 STATS_INTERVAL_S = 0.5
 
@@ -483,6 +487,8 @@ class Console:
         self._thread: threading.Thread | None = None
         self.interrupted_runs: list[int] = []
         self._pending_errors: list[tuple[int, int]] = []
+        self._status_version = 0
+        self._status_cache: tuple[int, float, bytes] | None = None
 
     # -- life cycle -------------------------------------------------------------------------
 
@@ -536,6 +542,7 @@ class Console:
         try:
             self._worker = self.backend.start_worker(self.config)
             self._restart_at = None
+            self._changed()
         except Exception as exc:
             self._worker = None
             delay = RESTART_BACKOFF_S[min(self._worker_restarts, len(RESTART_BACKOFF_S) - 1)]
@@ -585,6 +592,26 @@ class Console:
                 "line": None if self.backend is None else self.backend.describe(),
                 "unit": self.config.geometry.unit,
             }
+
+    def status_json(self) -> bytes:
+        """:meth:`status` rendered as JSON, rendered again only after a change.
+
+        Fifty clients polling back to back put every status request ahead of an emergency
+        stop in the event loop's queue; the cheaper each is, the sooner the stop is reached.
+        """
+        now = time.monotonic()
+        cached = self._status_cache
+        version = self._status_version
+        if cached is not None and cached[0] == version and now - cached[1] < STATUS_MAX_AGE_S:
+            return cached[2]
+        text = json.dumps(self.status(), separators=(",", ":"), allow_nan=False)
+        data = text.encode()
+        self._status_cache = (version, now, data)
+        return data
+
+    def _changed(self) -> None:
+        """Something the status shows changed: the next status is rendered afresh."""
+        self._status_version += 1
 
     @contextlib.contextmanager
     def computing(self) -> Iterator[None]:
@@ -884,7 +911,7 @@ class Console:
     # -- the worker's events ----------------------------------------------------------------
 
     def _event_loop(self) -> None:
-        last_flush = last_progress = last_stats = time.monotonic()
+        last_flush = last_progress = last_stats = last_checkpoint = time.monotonic()
         while not self._closing.is_set():
             worker = self._worker
             if worker is None:
@@ -903,6 +930,12 @@ class Console:
             if now - last_progress >= PROGRESS_INTERVAL_S:
                 last_progress = now
                 self._publish_progress()
+            if now - last_checkpoint >= CHECKPOINT_INTERVAL_S:
+                last_checkpoint = now
+                try:
+                    self.store.checkpoint()
+                except Exception as exc:  # a busy or full disk: try again next time
+                    log.error("store checkpoint failed: %s", exc)
             if now - last_stats >= STATS_INTERVAL_S and self._stats is not None:
                 last_stats = now
                 self.hub.publish({"type": "stats", "link": self._stats})
@@ -941,6 +974,7 @@ class Console:
 
     def _handle(self, event: dict[str, Any]) -> None:
         kind = event.get("type")
+        self._changed()
         handler: Callable[[dict[str, Any]], None] | None = {
             "state": self._on_state,
             "sample": self._on_sample,
@@ -1137,6 +1171,7 @@ class Console:
 
     def _publish_state(self) -> None:
         """Tell subscribers when what they see of the state changed (call with the lock)."""
+        self._changed()
         rules = self.rules
         key = (
             rules.state,

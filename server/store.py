@@ -5,7 +5,9 @@ active when the server died is marked ``interrupted`` at the next start; its sam
 
 Samples and log lines arrive at tens to hundreds per second from the worker, so they are
 buffered in memory and written in one transaction per :meth:`Store.flush` (the console flushes
-every 100 ms): a kill loses at most that much. Plans and runs are written at once.
+every 100 ms): a kill loses at most that much. Plans and runs are written at once. The WAL is
+copied into the database by :meth:`Store.checkpoint` (the console calls it every few seconds),
+never inside a commit.
 """
 
 from __future__ import annotations
@@ -161,6 +163,9 @@ class Store:
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.execute("PRAGMA foreign_keys=ON")
         self._db.execute("PRAGMA busy_timeout=5000")
+        # No checkpoint (and its fsync) inside a commit: :meth:`checkpoint` does it from a
+        # connection of its own, holding none of this store's locks.
+        self._db.execute("PRAGMA wal_autocheckpoint=0")
         version = self._db.execute("PRAGMA user_version").fetchone()[0]
         if version > SCHEMA_VERSION:
             raise RuntimeError(
@@ -169,13 +174,30 @@ class Store:
             )
         self._db.executescript(_SCHEMA)
         self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        # Appends take only this lock, never the database's: an emergency stop that logs
+        # itself must not wait for a write in progress.
+        self._buffer_lock = threading.Lock()
         self._samples: list[tuple[Any, ...]] = []
         self._log: list[tuple[Any, ...]] = []
+        self._checkpointer: sqlite3.Connection | None = None
 
     def close(self) -> None:
         with self._lock:
             self.flush()
+            self.checkpoint()
+            if self._checkpointer is not None:
+                self._checkpointer.close()
             self._db.close()
+
+    def checkpoint(self) -> None:
+        """Copy the WAL into the database file (PASSIVE: never blocks readers or writers)."""
+        if str(self.path) == ":memory:":
+            return
+        if self._checkpointer is None:
+            self._checkpointer = sqlite3.connect(
+                str(self.path), check_same_thread=False, isolation_level=None
+            )
+        self._checkpointer.execute("PRAGMA wal_checkpoint(PASSIVE)")
 
     @property
     def journal_mode(self) -> str:
@@ -349,7 +371,7 @@ class Store:
             raise ValueError("a sample has 6 step counts and 6 lengths")
         point = (None, None, None) if gripper is None else tuple(float(v) for v in gripper[:3])
         row = (run_id, float(t), *(int(s) for s in steps), *(float(v) for v in lengths), *point)
-        with self._lock:
+        with self._buffer_lock:
             self._samples.append(row)
 
     def log(
@@ -363,14 +385,15 @@ class Store:
     ) -> None:
         """One line of the command log: ``tx``/``rx`` (the line), ``fault``, ``action``, …"""
         row = (time.time() if at is None else at, kind, run_id, text, _dumps(data))
-        with self._lock:
+        with self._buffer_lock:
             self._log.append(row)
 
     def flush(self) -> int:
         """Write buffered samples and log lines in one transaction; how many rows."""
         with self._lock:
-            samples, self._samples = self._samples, []
-            lines, self._log = self._log, []
+            with self._buffer_lock:
+                samples, self._samples = self._samples, []
+                lines, self._log = self._log, []
             if not samples and not lines:
                 return 0
             with _transaction(self._db):

@@ -9,6 +9,7 @@ import sqlite3
 import subprocess
 import sys
 import textwrap
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -166,3 +167,26 @@ def test_killed_writer_leaves_an_interrupted_run_with_its_samples(tmp_path: Path
     assert run.sample_count == 50
     assert store.samples(run_id).t.max() == pytest.approx(4.9)
     store.close()
+
+
+def test_checkpoint_puts_the_wal_into_the_database_file(tmp_path: Path) -> None:
+    store = Store(tmp_path / "db.sqlite3")
+    plan = _plan(store)
+    store.checkpoint()
+    # The database file alone (no -wal beside it) holds the plan.
+    copy = tmp_path / "copy.sqlite3"
+    copy.write_bytes((tmp_path / "db.sqlite3").read_bytes())
+    reader = sqlite3.connect(copy)
+    assert reader.execute("SELECT id FROM plans").fetchall() == [(plan,)]
+    reader.close()
+    store.close()
+
+
+def test_log_lines_are_taken_while_the_database_is_busy(store: Store) -> None:
+    """An emergency stop logs itself: it must not wait for a flush or checkpoint."""
+    with store._lock:  # what a flush in another thread holds while it writes
+        writer = threading.Thread(target=store.log, args=("action", "emergency stop"))
+        writer.start()
+        writer.join(2.0)
+        assert not writer.is_alive()
+    assert store.read_log()[-1]["text"] == "emergency stop"

@@ -23,7 +23,8 @@ def json_response(model: type[BaseModel], content: Any, status_code: int = 200) 
     return Response(text, status_code=status_code, media_type="application/json")
 
 
-def get_console(request: Request) -> Console:
+async def get_console(request: Request) -> Console:
+    """``async`` so that resolving it needs no thread-pool hop (see ``require_token``)."""
     console: Console = request.app.state.console
     return console
 

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter
+from fastapi.responses import Response
 
 from ..schemas import StatusOut
 from .deps import ERRORS, PROTECTED, ConsoleDep
@@ -13,6 +12,6 @@ router = APIRouter(tags=["status"], dependencies=PROTECTED, responses=ERRORS)
 
 
 @router.get("/api/status", response_model=StatusOut)
-async def status(console: ConsoleDep) -> dict[str, Any]:
-    """From memory only, so it answers at once under any load (async: no thread hop)."""
-    return console.status()
+async def status(console: ConsoleDep) -> Response:
+    """From memory only, rendered once per change: it answers at once under any load."""
+    return Response(console.status_json(), media_type="application/json")
