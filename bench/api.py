@@ -3,7 +3,8 @@
     python bench/api.py [--json] [--quick]
 
 Measures, each next to a baseline taken in the same run:
-- plan request latency p50/p99 per study case, against planning the same case in-process;
+- plan request latency p50/p99 per study case (after one cold request, reported apart),
+  against planning the same case in-process;
 - the FK endpoint's requests/s with a batch of 1 and of 1,000 length sets, against calling
   ``forward_kinematics`` in-process;
 - emergency-stop latency (p50/p99/max) while 50 clients poll ``/api/status``, against the
@@ -66,6 +67,12 @@ def bench_plans(client: httpx.Client, repeats: int) -> dict[str, Any]:
     planning, config = CorePlanning(), ConsoleConfig()
     out: dict[str, Any] = {}
     for case in CASES:
+        # The first request of a case also pays for imports and caches: reported apart.
+        started = time.perf_counter()
+        client.post("/api/plans", json={"case": case})
+        cold = time.perf_counter() - started
+        with contextlib.suppress(PlanningError):
+            planning.plan({"case": case}, config)
         http, direct, status = [], [], None
         for _ in range(repeats):
             started = time.perf_counter()
@@ -79,6 +86,7 @@ def bench_plans(client: httpx.Client, repeats: int) -> dict[str, Any]:
             direct.append(time.perf_counter() - started)
         out[case] = {
             "status": status,
+            "cold_ms": cold * 1000,
             **ms(http),
             "in_process_p50_ms": quantile(direct, 0.5) * 1000,
             "ratio_p50": quantile(http, 0.5) / quantile(direct, 0.5),
@@ -165,8 +173,8 @@ def main() -> int:
     for case, row in result["plans"].items():
         print(
             f"plan {case:8s} HTTP {row['status']}: p50 {row['p50_ms']:7.1f} ms  "
-            f"p99 {row['p99_ms']:7.1f} ms  (in-process p50 {row['in_process_p50_ms']:.1f} ms, "
-            f"×{row['ratio_p50']:.2f})"
+            f"p99 {row['p99_ms']:7.1f} ms  cold {row['cold_ms']:7.1f} ms  "
+            f"(in-process p50 {row['in_process_p50_ms']:.1f} ms, ×{row['ratio_p50']:.2f})"
         )
     for name, row in result["fk"].items():
         print(
