@@ -202,12 +202,21 @@ class LegTrack:
     def from_moves(cls, moves: Sequence[IndexerMove], steps_per_rev: int) -> LegTrack:
         """The pieces of one leg's moves, in start order (see :func:`_replay` for the rules)."""
         rows: list[tuple[float, float, float, float]] = []
-        base = 0.0
-        speed = 0.0
-        anchor = 0.0  # whole steps where the current motion from rest began
         spr = float(steps_per_rev)
+        base = speed = anchor = 0.0  # anchor: whole steps where the motion from rest began
+        head = 0
+        while head < len(moves) and moves[head].mode == "MC":
+            head += 1
+        fast = None
+        if head:
+            following = moves[head].start if head < len(moves) else None
+            run = _continuous_run(moves[:head], following, spr)
+            if run is None:
+                head = 0
+            else:
+                fast, base, speed, anchor = run
         starts = [m.start for m in moves[1:]] + ([math.inf] if moves else [])
-        for move, end in zip(moves, starts, strict=True):
+        for move, end in zip(moves[head:], starts[head:], strict=True):
             if move.mode == "MN":
                 # PresetProfile's trapezoid (triangle when V is not reached), in steps.
                 steps = move.steps or 0
@@ -264,9 +273,11 @@ class LegTrack:
                 else:
                     base += speed * span + 0.5 * a * span * span
                     speed += a * span
-        if not rows:
+        if not rows and fast is None:
             rows.append((0.0, 0.0, 0.0, 0.0))
-        table = np.array(rows, dtype=float)
+        table = np.array(rows, dtype=float).reshape(-1, 4)
+        if fast is not None:
+            table = np.concatenate([fast, table])
         return cls(table[:, 0].copy(), table[:, 1].copy(), table[:, 2].copy(), table[:, 3].copy())
 
     def evaluate(self, t: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -285,6 +296,69 @@ class LegTrack:
     def final_position(self) -> float:
         """Steps at the end (the last piece must be at rest for this to be the end)."""
         return float(self.position[-1])
+
+
+def _continuous_run(
+    moves: Sequence[IndexerMove], following: float | None, spr: float
+) -> tuple[FloatArray, float, float, float] | None:
+    """The pieces of a leading run of MC moves (from rest at 0), vectorised.
+
+    The same rules as the loop of :meth:`LegTrack.from_moves` — a ramp and a hold per move, a
+    return to rest put on the whole steps that motion took — for the thousands of segments a
+    continuous-mode plan has. ``following``: the start of the move after the run (None: the
+    run ends the plan). Returns the (2M, 4) table and the state after the run (position,
+    speed, anchor), or None when a ramp is cut short by the next G (the loop handles that).
+    """
+    n = len(moves)
+    start = np.fromiter((m.start for m in moves), float, n)
+    target = np.fromiter((m.direction * m.velocity for m in moves), float, n) * spr
+    accel = np.fromiter((m.accel for m in moves), float, n) * spr
+    end = np.append(start[1:], math.inf if following is None else following)
+    speed = np.concatenate([[0.0], target[:-1]])
+    change = target - speed
+    tau = np.abs(change) / np.where(accel > 0, accel, np.inf)
+    span = end - start
+    if (tau > span + RAMP_EPS).any():
+        return None
+    tau = np.minimum(tau, span)
+    a = np.where(tau > 0, np.copysign(accel, change), 0.0)
+    ramp = speed * tau + 0.5 * a * tau * tau
+    finite = np.isfinite(span)
+    hold = np.where(finite, target * (np.where(finite, span, 0.0) - tau), 0.0)
+    at_go = np.concatenate([[0.0], np.cumsum(ramp + hold)[:-1]])
+    held = at_go + ramp
+    # Returns to rest: each one shifts everything after it onto a whole step.
+    base_shift = np.zeros(n)
+    held_shift = np.zeros(n)
+    rests = np.nonzero(speed == 0.0)[0]
+    offset, previous, anchor = 0.0, 0, 0.0
+    for k in np.nonzero(target == 0.0)[0]:
+        base_shift[previous : k + 1] = offset
+        held_shift[previous:k] = offset
+        began = rests[np.searchsorted(rests, k, side="right") - 1]
+        anchor = at_go[began] + offset
+        unsnapped = held[k] + offset
+        snapped = anchor + float(whole_steps(unsnapped - anchor))
+        offset += snapped - unsnapped
+        held_shift[k] = offset
+        anchor = snapped
+        previous = int(k) + 1
+    base_shift[previous:] = offset
+    held_shift[previous:] = offset
+    table = np.empty((2 * n, 4))
+    table[0::2, 0] = start
+    table[0::2, 1] = at_go + base_shift
+    table[0::2, 2] = speed
+    table[0::2, 3] = a
+    table[1::2, 0] = start + tau
+    table[1::2, 1] = held + held_shift
+    table[1::2, 2] = target
+    table[1::2, 3] = 0.0
+    last_speed = float(target[-1])
+    position = float(held[-1] + held_shift[-1] + hold[-1])
+    if last_speed != 0.0:
+        anchor = float(at_go[rests[-1]] + base_shift[rests[-1]])
+    return table, position, last_speed, anchor
 
 
 def _replay(

@@ -43,7 +43,6 @@ from .base import (
     StreamBuilder,
     assemble,
     bounded,
-    grid_ceil,
     leg_targets,
 )
 from .continuous import LegState, advance, land
@@ -122,6 +121,9 @@ def plan(
     max_accel = indexer.max_acceleration * spr
     builder = StreamBuilder(indexer, line, CommandStyle())
     states = {leg: LegState() for leg in LEGS}
+    decimals = indexer.decimals
+    scale = 10.0**decimals
+    to_grid = scale / spr  # steps/s (or steps/s²) → grid units of V (or A)
     nominal = path.duration / n
     low, high = LOOKAHEAD_RANGE
     clock = 0.0
@@ -143,6 +145,7 @@ def plan(
             longest = FINAL_STOP_MAX if j == n - 1 else high
             duration = min(max(max(rests), low * nominal), longest * nominal)
             override = (duration, 1)
+        values: list[tuple[float, float, int]] = []
         for leg in LEGS:
             state = states[leg]
             v0 = state.speed
@@ -157,19 +160,18 @@ def plan(
                 if v0 != 0 and v1 * v0 < 0:
                     # A moving leg cannot reverse (PROTOCOL: H waits for rest): stop instead.
                     v1, accel = 0.0, min(abs(v0) / (rho * duration), max_accel)
-            velocity = indexer.quantize(abs(v1) / spr)
+            velocity = round(round(abs(v1) * to_grid) / scale, decimals)
             direction = 1 if v1 > 0 else -1 if v1 < 0 else (1 if v0 >= 0 else -1)
             # A for the quantized V, rounded up: the ramp ends no later than the exact one.
             ramp = abs(v1 - v0) / accel if accel > 0 else 0.0
             change = abs(direction * velocity * spr - v0)
-            accel_q = grid_ceil(indexer, (change / ramp if ramp > 0 else accel) / spr)
+            wanted_accel = (change / ramp if ramp > 0 else accel) * to_grid
+            accel_q = max(math.ceil(wanted_accel - 1e-9), 1) / scale
             if accel <= max_accel + 1e-9:
                 # Within the limit before rounding: stay there (the ramp lasts a little longer).
                 accel_q = min(accel_q, indexer.max_acceleration)
-            builder.prepare(leg, "MC", accel_q, velocity, direction=direction, hint=clock)
-        builder.go(LEGS, clock, strict=True)
-        for leg in LEGS:
-            move = builder.current_move(leg)
+            values.append((accel_q, velocity, direction))
+        for leg, move in zip(LEGS, builder.continuous_segment(values, clock), strict=True):
             v1 = move.direction * move.velocity * spr
             advance(states[leg], v1, move.accel * spr, duration)
         clock += duration

@@ -145,15 +145,6 @@ class _Unit:
     last_go_due: float = 0.0
 
 
-@dataclass(slots=True)
-class _Setup:
-    leg: int
-    text: str
-    after: float
-    sent: float = math.nan
-    due: float = math.nan
-
-
 @dataclass(frozen=True)
 class Stream:
     """A finished stream: moves, commands, send start of each command, path offset."""
@@ -184,10 +175,17 @@ class StreamBuilder:
         self.line = line
         self.style = style or CommandStyle()
         self.units = {leg: _Unit() for leg in LEGS}
-        self._queue: dict[int, list[_Setup]] = {leg: [] for leg in LEGS}
+        # Set-ups waiting for their leg's next G: (text, earliest send time).
+        self._queue: dict[int, list[tuple[str, float]]] = {leg: [] for leg in LEGS}
         self._hint: dict[int, float] = {}
-        self._open: dict[int, list[_Setup]] = {leg: [] for leg in LEGS}
-        self._sent: list[_Setup | tuple[ScheduledCommand, float]] = []
+        # Set-ups sent whose G has not gone yet (indices into the stream lists).
+        self._open: dict[int, list[int]] = {leg: [] for leg in LEGS}
+        # The stream so far, one entry per command, in send order.
+        self._text: list[str] = []
+        self._after: list[float] = []
+        self._sent_at: list[float] = []
+        self._due: list[float] = []
+        self._is_go: list[bool] = []
         self._moves: list[IndexerMove] = []
         self._current: dict[int, IndexerMove] = {}
         self._late: list[tuple[float, float]] = []
@@ -227,7 +225,8 @@ class StreamBuilder:
         accel, velocity = round(accel, decimals), round(velocity, decimals)
         unit = self.units[leg]
         texts = self._texts(unit, leg, mode, accel, velocity, direction, steps)
-        self._queue[leg].extend(_Setup(leg, text, unit.last_go_due) for text in texts)
+        after = unit.last_go_due
+        self._queue[leg].extend((text, after) for text in texts)
         if hint is not None:
             self._hint[leg] = hint
 
@@ -265,10 +264,10 @@ class StreamBuilder:
             # An MC G with the V (and direction) the unit already runs ramps for no time.
             ramps = turning or velocity != unit.velocity
         if unit.accel is None or (unit.accel != accel and ramps) or every:
-            texts.append(command(leg, "A", self._number(accel)))
+            texts.append(f"{leg}A{self._number(accel)}")
             unit.accel = accel
         if every or unit.velocity != velocity:
-            texts.append(command(leg, "V", self._number(velocity)))
+            texts.append(f"{leg}V{self._number(velocity)}")
             unit.velocity = velocity
         if mode == "MN":
             if steps is None:
@@ -278,32 +277,36 @@ class StreamBuilder:
                 unit.steps = steps
         return texts
 
-    def _send(self, setup: _Setup) -> None:
-        start = self.cursor if self.cursor > setup.after else setup.after
-        setup.sent = start
-        self.cursor = start + (len(setup.text) + 1) * self._per_char
-        self._sent.append(setup)
-        self._open[setup.leg].append(setup)
+    def _send(self, leg: int, text: str, after: float) -> None:
+        start = self.cursor if self.cursor > after else after
+        self._open[leg].append(len(self._text))
+        self._text.append(text)
+        self._after.append(after)
+        self._sent_at.append(start)
+        self._due.append(math.nan)
+        self._is_go.append(False)
+        self.cursor = start + (len(text) + 1) * self._per_char
 
     def _send_queued(self, legs: Sequence[int], deadline: float | None) -> None:
         """Send ``legs``' queued set-ups; first, others that fit before ``deadline``."""
-        needed = [s for leg in legs for s in self._queue[leg]]
-        for leg in legs:
-            self._queue[leg] = []
-        others = [leg for leg in LEGS if self._queue[leg]]
+        queue = self._queue
+        others = [leg for leg in LEGS if queue[leg] and leg not in legs]
         if deadline is not None and others:
             per_char = self._per_char
-            spare = deadline - self.cursor - sum((len(s.text) + 1) * per_char for s in needed)
+            needed = sum(len(t) + 1 for leg in legs for t, _ in queue[leg]) * per_char
+            spare = deadline - self.cursor - needed
             for leg in sorted(others, key=lambda leg: self._hint.get(leg, 0.0)):
-                cost = sum((len(s.text) + 1) * per_char for s in self._queue[leg])
+                cost = sum(len(t) + 1 for t, _ in queue[leg]) * per_char
                 if cost > spare:
                     break
                 spare -= cost
-                for setup in self._queue[leg]:
-                    self._send(setup)
-                self._queue[leg] = []
-        for setup in needed:
-            self._send(setup)
+                for text, after in queue[leg]:
+                    self._send(leg, text, after)
+                queue[leg] = []
+        for leg in legs:
+            for text, after in queue[leg]:
+                self._send(leg, text, after)
+            queue[leg] = []
 
     # -- go ---------------------------------------------------------------------------------------
 
@@ -336,14 +339,18 @@ class StreamBuilder:
                     else:
                         desired = self.cursor
                 due = desired
-            for leg in started:
-                for setup in self._open[leg]:
-                    setup.due = due
-                self._open[leg] = []
             due = float(due)
-            g = ScheduledCommand(due=due, text=text, go=True, after=due)
-            self._sent.append((g, due))
-            self.cursor = max(self.cursor, due) + self.line.send_time(g.nbytes)
+            dues = self._due
+            for leg in started:
+                for index in self._open[leg]:
+                    dues[index] = due
+                self._open[leg] = []
+            self._text.append(text)
+            self._after.append(due)
+            self._sent_at.append(due)
+            self._due.append(due)
+            self._is_go.append(True)
+            self.cursor = max(self.cursor, due) + (len(text) + 1) * self._per_char
             start = float(due + wire)
             for leg in started:
                 unit = self.units[leg]
@@ -356,6 +363,60 @@ class StreamBuilder:
                     # D's sign set the direction: what H holds now is not ours to assume.
                     unit.direction = None
         return starts
+
+    def continuous_segment(
+        self, values: Sequence[tuple[float, float, int]], at: float
+    ) -> list[IndexerMove]:
+        """One continuous-mode segment for all six legs: set-ups, then a broadcast G at ``at``.
+
+        ``values``: per leg 1–6, (A, V, direction) on the indexer's grid (as ``k / 100``). The
+        same stream and moves as :meth:`prepare` for each leg followed by ``go(LEGS, at)`` —
+        without the queue, for the planners' segment loops, which call it thousands of times.
+        """
+        if self.offset is None or any(self._queue[leg] for leg in LEGS):
+            for leg, (accel, velocity, direction) in zip(LEGS, values, strict=True):
+                self.prepare(leg, "MC", accel, velocity, direction=direction, hint=at)
+            self.go(LEGS, at, strict=True)
+            return [self._current[leg] for leg in LEGS]
+        per_char = self._per_char
+        cursor = self.cursor
+        text_out, after_out, sent_out = self._text, self._after, self._sent_at
+        due_out, go_out = self._due, self._is_go
+        first = len(text_out)
+        for leg, (accel, velocity, direction) in zip(LEGS, values, strict=True):
+            unit = self.units[leg]
+            after = unit.last_go_due
+            for text in self._texts(unit, leg, "MC", accel, velocity, direction):
+                start = cursor if cursor > after else after
+                text_out.append(text)
+                after_out.append(after)
+                sent_out.append(start)
+                cursor = start + (len(text) + 1) * per_char
+        wire = 2 * self.line.char_time
+        due = float(at + self.offset - wire)
+        if cursor > due + 1e-9:
+            self._late.append((due, cursor - due))
+        count = len(text_out) - first
+        due_out.extend([due] * count)
+        go_out.extend([False] * count)
+        text_out.append("G")
+        after_out.append(due)
+        sent_out.append(due)
+        due_out.append(due)
+        go_out.append(True)
+        self.cursor = max(cursor, due) + 2 * per_char
+        start = due + wire
+        moves = []
+        for leg in LEGS:
+            unit = self.units[leg]
+            unit.last_go_due = due
+            move = IndexerMove(
+                leg, "MC", start, unit.accel or 0.0, unit.velocity or 0.0, unit.direction or 1
+            )
+            moves.append(move)
+            self._current[leg] = move
+        self._moves.extend(moves)
+        return moves
 
     def _move(self, leg: int, unit: _Unit, start: float) -> IndexerMove:
         if unit.mode is None or unit.accel is None or unit.velocity is None:
@@ -382,19 +443,11 @@ class StreamBuilder:
         """The stream in send order. Set-ups left without a G are an error of the planner."""
         if any(self._queue[leg] for leg in LEGS):
             raise ValueError("set-up commands queued with no G to use them")
-        commands: list[ScheduledCommand] = []
-        sent: list[float] = []
-        for item in self._sent:
-            if isinstance(item, _Setup):
-                commands.append(ScheduledCommand(item.due, item.text, False, item.after))
-                sent.append(item.sent)
-            else:
-                commands.append(item[0])
-                sent.append(item[1])
+        commands = tuple(map(ScheduledCommand, self._due, self._text, self._is_go, self._after))
         return Stream(
             moves=tuple(self._moves),
-            commands=tuple(commands),
-            sent=np.array(sent),
+            commands=commands,
+            sent=np.array(self._sent_at),
             path_start=self.offset or 0.0,
             late=tuple(self._late),
         )
@@ -435,7 +488,7 @@ def line_utilization(
     if go_index is None:
         return 0.0
     begin = sent[go_index:]
-    nbytes = np.array([c.nbytes for c in commands[go_index:]], dtype=float)
+    nbytes = np.fromiter((len(c.text) + 1 for c in commands[go_index:]), float)
     end = begin + nbytes * line.char_time
     busy = np.concatenate([[0.0], np.cumsum(end - begin)])
     window = UTILIZATION_WINDOW_S
@@ -475,7 +528,11 @@ def assemble(
         peak_speed.append(float(max(np.abs(track.velocity).max(), np.abs(end_v).max()) * step))
         peak_accel.append(float(np.abs(track.accel).max() * step))
         end = max(end, float(track.start[-1]))
-    last_command = max((c.due + line.wire_time(c.nbytes) for c in stream.commands), default=0.0)
+    sizes = [len(c.text) + 1 for c in stream.commands]
+    last_command = max(
+        (c.due + size * line.char_time for c, size in zip(stream.commands, sizes, strict=True)),
+        default=0.0,
+    )
     summary = PlanSummary(
         duration_s=max(end, last_command),
         segments=segments,
@@ -483,7 +540,7 @@ def assemble(
         leg_max=tuple(leg_max),
         peak_speed=tuple(peak_speed),
         peak_accel=tuple(peak_accel),
-        total_bytes=sum(c.nbytes for c in stream.commands),
+        total_bytes=sum(sizes),
         peak_line_utilization=line_utilization(stream.commands, stream.sent, line),
         baud=line.baud,
     )
