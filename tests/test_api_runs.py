@@ -31,13 +31,19 @@ from api_harness import (
 
 pytestmark = pytest.mark.integration
 
-#: 38400 baud: the circle's 100 continuous-mode segments need more line time than 9600 baud
-#: has (its plan is refused there, as PROTOCOL.md requires; test_api_schema and
-#: test_api_restart plan and run at 9600).
-BAUD = 38400
-server = server_fixture("runs", time_scale=5.0, extra_args=("--baud", str(BAUD)))
+server = server_fixture("runs", time_scale=5.0)
 
-CASES = ("triangle", "circle", "spiral")
+
+def set_baud(server: ServerProcess, baud: int) -> None:
+    """Configure the line's baud; the worker (and the emulator) restart with it."""
+    with server.client() as c:
+        if c.get("/api/status").json()["state"] in ("fault", "estopped"):
+            c.post("/api/reset").raise_for_status()
+        config = c.get("/api/config").json()
+        pid = c.get("/api/status").json()["worker"]["pid"]
+        config["serial"]["baud"] = baud
+        assert c.put("/api/config", json=config).status_code == 200
+    server.wait_status(lambda s: s["worker"]["pid"] not in (None, pid) and s["state"] == "unhomed")
 
 
 def plan_case(server: ServerProcess, case: str) -> dict[str, Any]:
@@ -63,8 +69,8 @@ def check_plan_shape(plan: dict[str, Any]) -> None:
     assert plan["summary"]["duration_s"] == pytest.approx(plan["velocity"]["t"][-1], abs=0.05)
 
 
-@pytest.mark.parametrize("case", CASES)
-def test_study_case_runs_to_completion(server: ServerProcess, case: str) -> None:
+def run_case(server: ServerProcess, case: str) -> None:
+    """Plan a study case, execute it, follow it on the websocket to the end, read it back."""
     plan = plan_case(server, case)
     check_plan_shape(plan)
     server.homed()
@@ -97,6 +103,11 @@ def test_study_case_runs_to_completion(server: ServerProcess, case: str) -> None
     assert rows[0][:2] == ["t_s", "steps1"] and len(rows) - 1 == run["sample_count"]
     assert len(commands.splitlines()) == plan["command_count"]
     assert listed[0]["id"] == final["id"]
+
+
+@pytest.mark.parametrize("case", ["triangle", "spiral"])
+def test_study_case_runs_to_completion(server: ServerProcess, case: str) -> None:
+    run_case(server, case)
 
 
 def test_two_executes_at_once_exactly_one_starts(server: ServerProcess) -> None:
@@ -195,6 +206,19 @@ def test_a_killed_worker_is_a_fault_and_is_replaced(server: ServerProcess) -> No
     assert server.homed()["state"] == "idle"
 
 
+def test_the_circle_runs_at_38400_baud(server: ServerProcess) -> None:
+    """The circle's 100 continuous-mode segments need more line time than 9600 baud has: the
+    planner refuses it there (PROTOCOL.md), and it runs at 38400."""
+    with server.client(timeout=60) as c:
+        refused = c.post("/api/plans", json={"case": "circle"})
+    assert refused.status_code == 422 and "line time" in refused.json()["detail"]
+    set_baud(server, 38400)
+    try:
+        run_case(server, "circle")
+    finally:
+        set_baud(server, 9600)
+
+
 def test_a_configuration_change_restarts_the_line(server: ServerProcess) -> None:
     plan = plan_case(server, "triangle")
     status = server.homed()
@@ -203,7 +227,6 @@ def test_a_configuration_change_restarts_the_line(server: ServerProcess) -> None
         same = c.put("/api/config", json=config)
         assert same.status_code == 200
         assert c.get("/api/status").json()["worker"]["pid"] == status["worker"]["pid"]
-        assert config["serial"]["baud"] == BAUD
         changed = {**config, "serial": {**config["serial"], "baud": 19200}}
         assert c.put("/api/config", json=changed).json()["serial"]["baud"] == 19200
     restarted = server.wait_status(
