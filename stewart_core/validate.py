@@ -20,6 +20,7 @@ the leg, the time, the value and the limit ("leg 3 reaches 34.21 in at t = 4.10 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,17 +78,21 @@ class MoveTable:
 
     @classmethod
     def of(cls, moves: tuple[IndexerMove, ...]) -> MoveTable:
-        rows = [
-            (m.leg, m.mode == "MN", m.start, m.accel, m.velocity, m.direction, m.steps or 0)
-            for m in moves
-        ]
-        if not rows:
-            rows = [(1, True, 0.0, 1.0, 1.0, 1, 0)]
-        columns = list(zip(*rows, strict=True))
+        if not moves:
+            moves = (IndexerMove(1, "MN", 0.0, 1.0, 1.0, 1, 0),)
+        n = len(moves)
+
+        def column(values: Iterable[float]) -> FloatArray:
+            return np.fromiter(values, float, n)
+
         return cls(
-            np.array(columns[0], dtype=np.int64),
-            np.array(columns[1], dtype=bool),
-            *(np.array(c, dtype=float) for c in columns[2:]),
+            np.fromiter((m.leg for m in moves), np.int64, n),
+            np.fromiter((m.mode == "MN" for m in moves), bool, n),
+            column(m.start for m in moves),
+            column(m.accel for m in moves),
+            column(m.velocity for m in moves),
+            column(m.direction for m in moves),
+            column(m.steps or 0 for m in moves),
         )
 
 
@@ -303,30 +308,33 @@ def check_line(plan: Plan, line: LineModel) -> float:
 
     Set-ups go in order, each no earlier than its ``after`` and completely by its ``due``; each
     G goes exactly at its due time, so the line must be free then. Times count the reserve.
+
+    While nothing is late the line's cursor follows c_k = max(c_{k−1}, r_k) + cost_k with r_k
+    the command's earliest start (``after``, or ``due`` for a G): a max-plus recursion, solved
+    as one running maximum. The first late command is refused.
     """
+    commands = plan.commands
+    if not commands:
+        return math.inf
+    count = len(commands)
     per_char = line.char_time / line.budget
-    cursor = 0.0
-    window = 0.0
-    slack = math.inf
-    for command in plan.commands:
-        cost = (len(command.text) + 1) * per_char
-        due = command.due
-        if command.go:
-            start = due
-            late = cursor - due
-            done = cursor
-        else:
-            start = cursor if cursor > command.after else command.after
-            late = start + cost - due
-            done = start + cost
-        if late > TIME_EPS:
-            _line_refusal(plan, line, due, done - window, due - window)
-        if -late < slack:
-            slack = -late
-        cursor = start + cost
-        if command.go:
-            window = cursor
-    return slack
+    cost = np.fromiter((len(c.text) + 1 for c in commands), float, count) * per_char
+    due = np.fromiter((c.due for c in commands), float, count)
+    go = np.fromiter((c.go for c in commands), bool, count)
+    ready = np.where(go, due, np.fromiter((c.after for c in commands), float, count))
+    total = np.cumsum(cost)
+    before = total - cost
+    cursor = np.maximum.accumulate(ready - before) + total
+    previous = np.concatenate([[0.0], cursor[:-1]])
+    late = np.where(go, previous - due, cursor - due)
+    bad = np.nonzero(late > TIME_EPS)[0]
+    if bad.size:
+        k = int(bad[0])
+        gos = np.nonzero(go[:k])[0]
+        window = float(cursor[gos[-1]]) if gos.size else 0.0
+        done = float(previous[k] if go[k] else cursor[k])
+        _line_refusal(plan, line, float(due[k]), done - window, float(due[k]) - window)
+    return float(-late.max())
 
 
 def _line_refusal(plan: Plan, line: LineModel, due: float, needed: float, free: float) -> None:

@@ -116,7 +116,9 @@ def plan(
     points = targets.steps.copy()
     final = targets.final_steps
     points[-1] = final
-    stops = reversals(points)
+    # Python lists: the segment loop reads them one number at a time.
+    stops: list[list[bool]] = reversals(points).tolist()
+    rows: list[list[float]] = points.tolist()
     spr = indexer.steps_per_rev
     max_accel = indexer.max_acceleration * spr
     builder = StreamBuilder(indexer, line, CommandStyle())
@@ -133,9 +135,10 @@ def plan(
         if override is not None:
             duration, left = override
             override = (duration, left - 1) if left > 1 else None
-        wanted = {leg: points[j + 1, leg - 1] - states[leg].position for leg in LEGS}
+        target_row, stop_row = rows[j + 1], stops[j]
+        wanted = {leg: target_row[leg - 1] - states[leg].position for leg in LEGS}
         # Look-ahead (step 5): the stopping legs' t' = 2Δ/v₀ sets this and the next segment.
-        stopping = [leg for leg in LEGS if stops[j, leg - 1]]
+        stopping = [leg for leg in LEGS if stop_row[leg - 1]]
         rests = [
             2.0 * abs(wanted[leg] / states[leg].speed)
             for leg in stopping
@@ -149,7 +152,7 @@ def plan(
         for leg in LEGS:
             state = states[leg]
             v0 = state.speed
-            if stops[j, leg - 1]:
+            if stop_row[leg - 1]:
                 v1 = 0.0
                 if v0 * wanted[leg] > 0:
                     accel = max(v0 * v0 / (2.0 * abs(wanted[leg])), abs(v0) / duration)
