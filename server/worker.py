@@ -22,6 +22,7 @@ import multiprocessing
 import multiprocessing.connection
 import re
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterable
@@ -53,6 +54,9 @@ ESTOP = b"K"
 APPROACH_VELOCITY = 2.0  # rev/s
 APPROACH_ACCEL = 10.0  # rev/s²
 HOMING_VELOCITY = 2.0  # rev/s
+# Position polls at most this often (wall seconds): about 30 a second for each unit, far more
+# than the scene and the run's record need, without the worker's CPU crowding out its G timing.
+POLL_INTERVAL = 0.005
 # A leg this far from where the plan puts it has lost or not made its steps.
 DEVIATION_LIMIT_STEPS = 2500
 # Continuous-mode timing jitter leaves a leg a few steps off at the end: trimmed by one
@@ -159,6 +163,8 @@ def worker_main(
 ) -> None:
     """Entry point of the worker process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the server decides when the worker ends
+    # The line's reader thread must not hold the main thread off a G for the default 5 ms.
+    sys.setswitchinterval(0.0005)
     worker = Worker(ConsoleConfig.from_dict(config), port, time_scale, events.put)
     threading.Thread(target=worker.urgent_loop, args=(urgent,), daemon=True).start()
     worker.run(commands)
@@ -187,6 +193,7 @@ class RunContext:
     # The poll awaiting its reply: unit, plan time of the latch, origin of the move it reads.
     outstanding: tuple[int, float, int | None] | None = None
     last_progress: float = 0.0
+    last_poll: float = 0.0
     moving_until: float = 0.0
 
 
@@ -269,11 +276,14 @@ class Worker:
         next_connect = 0.0
         while not self._shutdown:
             now = time.monotonic()
-            if self.line is None and now >= next_connect:
-                self.op_connect()
-                next_connect = time.monotonic() + 0.25
-            if self.line is not None and self.line.error is not None and self.state != "fault":
-                self.handle_fault(self.line.error)
+            try:
+                if self.line is None and now >= next_connect:
+                    self.op_connect()
+                    next_connect = time.monotonic() + 0.25
+                if self.line is not None and self.line.error is not None and self.state != "fault":
+                    self.handle_fault(self.line.error)
+            except Aborted:
+                self.settle_after_stop()
             error = None if self.line is None else self.line.error
             if error is not None and error.reason == PORT_VANISHED:
                 self.drop_line()
@@ -320,7 +330,17 @@ class Worker:
             else:
                 self.emit("error", message=f"unknown worker command {op!r}")
         except Aborted:
-            pass
+            self.settle_after_stop()
+
+    def settle_after_stop(self) -> None:
+        """An operation was cut short by S or K: say where that leaves the machine."""
+        if self._stop_kind == ESTOP:
+            self.homed = False
+            self.set_state("estopped")
+            return
+        self.resync = True  # S decelerates: no step is lost, but where it stopped is unread
+        if self.state in ("homing", "executing", "stopping"):
+            self.set_state("idle" if self.homed else "unhomed")
 
     # -- stop and emergency stop -----------------------------------------------------------
 
@@ -372,7 +392,7 @@ class Worker:
             self.config.serial.baud,
             time_scale=self.time_scale,
             # Machine time, but never below what a loaded host may take to schedule a read.
-            echo_timeout=max(self.wall(0.15), 0.03),
+            echo_timeout=max(self.wall(0.15), 0.05),
             on_log=self.log,
         )
         line.open()
@@ -429,7 +449,7 @@ class Worker:
         """While legs move: a missing echo or reply is a fault within 0.15 s machine time."""
         self._strict = True
         if self.line is not None:
-            self.line.echo_timeout = max(self.wall(0.15), 0.03)
+            self.line.echo_timeout = max(self.wall(0.15), 0.05)
 
     def relaxed_timeouts(self) -> None:
         """At rest (connect, home, reset): allow a loaded host half a second more."""
@@ -729,8 +749,13 @@ class Worker:
                 return
             self.collect(ctx)
             room = when - max(now, line.line_free_at())
-            if ctx.outstanding is None and room > line.tx_time(poll_chars + 2):
+            if (
+                ctx.outstanding is None
+                and room > line.tx_time(poll_chars + 2)
+                and now - ctx.last_poll >= POLL_INTERVAL
+            ):
                 self.poll(ctx)
+                ctx.last_poll = now
                 continue
             self.progress(ctx)
             if spin and left < 0.002:
@@ -874,6 +899,8 @@ class Worker:
             line.clear_error()
             try:
                 found = self.probe_chain()
+            except Aborted:
+                return fault  # a stop came in meanwhile: report what we know
             except LinkError:
                 if time.monotonic() > deadline:
                     return fault
