@@ -46,7 +46,7 @@ log = logging.getLogger("stewart.scene")
 FloatArray = NDArray[np.float64]
 
 #: Most live frames per second while executing (the worker samples faster than this).
-LIVE_RATE_HZ = 25.0
+LIVE_RATE_HZ = 30.0
 #: Preview frames per second (drawn only while a viewer is connected). Each frame is a render
 #: in every viewer, which costs a machine without a GPU dearly: the preview is a sketch.
 PREVIEW_RATE_HZ = 10.0
@@ -575,20 +575,25 @@ class Scene:
 
     def _run(self) -> None:
         period = 1.0 / self.live_rate_hz
+        due = time.monotonic()
         while not self._closing.is_set():
             busy = self._mode in ("live", "preview")
             self._wake.wait(period if busy else 0.5)
             self._wake.clear()
+            # Bounded rate whatever wakes us (samples arriving faster are superseded), on a
+            # fixed beat: a late wake-up is made up by the next frame, not added to it.
+            now = time.monotonic()
+            if now < due:
+                self._closing.wait(due - now)
+                now = time.monotonic()
             if self._closing.is_set():
                 break
-            started = time.monotonic()
+            due = due + period if now - due < period else now + period
             try:
-                self.render_once(started)
+                self.render_once(now)
             except Exception:
                 log.exception("scene frame failed")
                 self._closing.wait(0.5)
-            # Bounded rate whatever wakes us: samples arriving faster are simply superseded.
-            self._closing.wait(max(period - (time.monotonic() - started), 0.0))
 
     def render_once(self, now: float | None = None) -> None:
         """Draw whatever is due: new plans, the live pose, the actual path, the preview."""
@@ -743,7 +748,7 @@ class Scene:
         self, mode: str, run_id: int | None, sample: tuple[int, float, Any, Any] | None
     ) -> None:
         if mode == "live":
-            # No running clock here: a label is page layout in the viewer, dear at 25 Hz.
+            # No running clock here: a label is page layout in the viewer, dear at 30 Hz.
             t = 0.0 if sample is None else sample[1]
             text = f"run {run_id}" if t >= 0 else f"run {run_id} · to the start"
         elif mode == "preview" and self._preview is not None:

@@ -15,6 +15,7 @@ Every wait is on page or server state with a timeout; every process started is e
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import re
@@ -207,37 +208,38 @@ def browser() -> Iterator[Any]:
             chromium.close()
 
 
-def lower_browser_priority() -> None:
-    """Nice this test's Chromium below the console it drives.
+def lower_browser_priority(server_pid: int) -> None:
+    """Nice this test's browser below the console it drives.
 
     With no GPU here, Chromium draws the 3D view in software and takes about a core of the
     machine's two whenever the view moves, which an operator's browser with a GPU does not;
-    at equal priority it starves the serial worker's real-time loop. Only descendants of this
-    process are touched, every thread of each (Linux nices threads one by one).
+    at equal priority it starves the serial worker's real-time loop. Touched: every process
+    descending from this one (Playwright's driver and the browser's processes, whatever they
+    call themselves) but the server's own tree; every thread of each, as Linux nices threads
+    one by one.
     """
-    table: dict[int, tuple[int, str]] = {}
+    parents: dict[int, int] = {}
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             text = stat.read_text()
         except OSError:
             continue
-        comm = text[text.index("(") + 1 : text.rindex(")")]
-        table[int(stat.parent.name)] = (int(text[text.rindex(")") + 2 :].split()[1]), comm)
+        parents[int(stat.parent.name)] = int(text[text.rindex(")") + 2 :].split()[1])
     me = os.getpid()
-    for pid, (parent, comm) in table.items():
-        if "chrom" not in comm:
-            continue
-        while parent > 1 and parent != me:
-            parent = table.get(parent, (1, ""))[0]
-        if parent != me:
+    for pid in parents:
+        ancestor = parents[pid]
+        while ancestor not in (me, server_pid, 0, 1) and ancestor in parents:
+            ancestor = parents[ancestor]
+        if ancestor != me or pid == server_pid:
             continue
         for task in Path(f"/proc/{pid}/task").glob("[0-9]*"):
             with contextlib.suppress(OSError):
                 os.setpriority(os.PRIO_PROCESS, int(task.name), 10)
 
 
-def emulator_units(control: str) -> list[dict[str, Any]]:
-    """Every unit as the emulator itself sees it (its control socket, not the serial line)."""
+def emulator_state(control: str) -> dict[str, Any]:
+    """The chain as the emulator itself sees it (its control socket, not the serial line):
+    ``time`` (emulated seconds) and ``units`` (position, velocity, motion of each)."""
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
         sock.settimeout(5.0)
         sock.connect(control)
@@ -248,25 +250,35 @@ def emulator_units(control: str) -> list[dict[str, Any]]:
             if not chunk:
                 break
             data += chunk
-    reply = json.loads(data)
+    reply: dict[str, Any] = json.loads(data)
     assert reply["ok"], reply
-    units: list[dict[str, Any]] = reply["units"]
-    return units
+    return reply
+
+
+def dismiss_viewer_notice(page: Any, appear_s: float) -> None:
+    """Close the viewer's "software WebGL" notice (no GPU here), if it shows within
+    ``appear_s`` seconds; it only covers part of the view."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    frame = page.frame_locator("#scene")
+    notice = frame.get_by_text("Software WebGL rendering detected")
+    try:
+        notice.wait_for(timeout=appear_s * 1000)
+        frame.locator(".mantine-Notification-closeButton").first.click(timeout=5_000)
+        notice.wait_for(state="detached", timeout=5_000)
+    except PlaywrightTimeout:
+        pass  # not shown (a GPU), or gone already
 
 
 def screenshot(page: Any, name: str) -> None:
-    """A PNG of the page for the README (the viewer's software-rendering notice dismissed)."""
-    from playwright.sync_api import Error
+    """The page as a PNG for the README, in at most 256 colours to keep the file small."""
+    from PIL import Image
 
-    notice = page.frame_locator("#scene").get_by_text("Software WebGL rendering detected")
-    try:
-        if notice.count():
-            close = page.frame_locator("#scene").locator(".mantine-Notification-closeButton")
-            close.first.click(timeout=2000)
-    except Error:
-        pass  # cosmetic only: the notice may be gone already
+    dismiss_viewer_notice(page, 0.5)
     SCREENSHOTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SCREENSHOTS / name))
+    image = Image.open(io.BytesIO(page.screenshot())).convert("RGB")
+    small = image.quantize(colors=256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+    small.save(SCREENSHOTS / name, optimize=True)
 
 
 def progress(page: Any) -> int:
@@ -289,7 +301,8 @@ def test_operator_session(served: Served, browser: Any) -> None:
 
     # The 3D view in the page is a connected viewer (then its renderer exists, to be niced).
     wait_until(lambda: served.get("/api/scene")["clients"] >= 1, 30.0, "the 3D viewer")
-    lower_browser_priority()
+    lower_browser_priority(served.process.pid)
+    dismiss_viewer_notice(page, 10.0)
 
     # Home by taking the present position (the emulator starts at the home lengths).
     page.select_option("#home-mode", "set")
@@ -355,7 +368,7 @@ def test_operator_session(served: Served, browser: Any) -> None:
     expect(page.locator("#btn-execute")).to_be_enabled(timeout=10_000)
     page.click("#btn-execute")
     page.wait_for_function(
-        "() => Number(document.querySelector('#progress').getAttribute('aria-valuenow')) >= 20",
+        "() => Number(document.querySelector('#progress').getAttribute('aria-valuenow')) >= 10",
         timeout=60_000,
     )
     live = served.get("/api/scene")
@@ -369,21 +382,20 @@ def test_operator_session(served: Served, browser: Any) -> None:
     expect(spiral_row).to_have_attribute("data-state", "estopped", timeout=10_000)
     assert progress(page) < 100
 
-    # Motion stopped: the emulator's motors are at rest, and stay where they stopped while the
-    # worker reads the final positions back.
+    # Motion stopped: the emulator's motors are at rest, and still where they stopped a second
+    # (of the emulator's own clock) later.
     control = served.get("/api/status")["line"]["control"]
-    first = emulator_units(control)
-    assert all(u["velocity"] == 0 and not u["moving"] for u in first), first
-    wait_until(
-        lambda: served.get(f"/api/runs/{spiral_run['id']}")["final_steps"] is not None,
-        30.0,
-        "the positions read after the stop",
+    first = emulator_state(control)
+    assert all(u["velocity"] == 0 and not u["moving"] for u in first["units"]), first
+    second = wait_until(
+        lambda: (e := emulator_state(control))["time"] >= first["time"] + 1.0 and e,
+        10.0,
+        "a second of emulated time",
     )
-    second = emulator_units(control)
-    assert [u["steps"] for u in second] == [u["steps"] for u in first]
+    assert [u["steps"] for u in second["units"]] == [u["steps"] for u in first["units"]]
     stopped = served.get(f"/api/runs/{spiral_run['id']}")
     assert stopped["state"] == "estopped"
-    assert stopped["final_steps"] != stopped["expected_steps"]
+    assert 0.0 < stopped["progress"] < 1.0
     screenshot(page, "estop.png")
 
     assert not errors, errors

@@ -218,7 +218,7 @@ def test_no_preview_motion_after_an_emergency_stop(scene: Scene, triangle: Plan)
 
 
 def test_render_rate_is_bounded_and_the_sink_never_waits(triangle: Plan) -> None:
-    scene = Scene(GEOMETRY, host="127.0.0.1", port=0, live_rate_hz=25.0)
+    scene = Scene(GEOMETRY, host="127.0.0.1", port=0, live_rate_hz=30.0)
     try:
         scene.on_plan(1, triangle, {})
         scene.on_state(executing(1, 1))
@@ -226,7 +226,7 @@ def test_render_rate_is_bounded_and_the_sink_never_waits(triangle: Plan) -> None
         lengths = triangle.leg_lengths(times)
         poses = forward_kinematics(GEOMETRY, lengths, initial=GEOMETRY.home).poses.tolist()
         lengths_list = lengths.tolist()
-        # 300 samples a second with their poses, as the console sends them: twelve times what
+        # 300 samples a second with their poses, as the console sends them: ten times what
         # the scene draws.
         started = time.perf_counter()
         slowest = 0.0
@@ -238,7 +238,7 @@ def test_render_rate_is_bounded_and_the_sink_never_waits(triangle: Plan) -> None
             slowest = max(slowest, time.perf_counter() - before)
         elapsed = time.perf_counter() - started
         frames = scene.live_frames
-        assert frames <= 25.0 * elapsed + 3  # bounded: most samples were superseded
+        assert frames <= 30.0 * elapsed + 3  # bounded: most samples were superseded
         assert frames >= 20.0 * elapsed  # and never below 20 frames a second
         assert slowest < 0.05
         # Flooded, the sink still only stores: it never waits for a frame.
