@@ -126,8 +126,9 @@ def wxyz(pose: FloatArray) -> FloatArray:
     else:
         s = 2.0 * math.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
         q = ((r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s)
-    out = np.array(q)
-    return out / np.linalg.norm(out)
+    out = np.array(q, dtype=float)
+    unit: FloatArray = out / np.linalg.norm(out)
+    return unit
 
 
 def polyline_segments(points: FloatArray, *, closed: bool = False) -> FloatArray:
@@ -184,8 +185,8 @@ class Preview:
         period = self.duration + PREVIEW_HOLD_S
         if period <= 0 or elapsed >= plays * period:
             return self.times.size - 1
-        t = elapsed % period
-        return int(min(np.searchsorted(self.times, t, side="right") - 1, self.times.size - 1))
+        index = int(np.searchsorted(self.times, elapsed % period, side="right")) - 1
+        return min(index, self.times.size - 1)
 
 
 def make_preview(
