@@ -436,9 +436,6 @@ class StreamBuilder:
         """The move ``leg``'s latest G started."""
         return self._current[leg]
 
-    def path_time(self, plan_time: float) -> float:
-        return plan_time - (self.offset or 0.0)
-
     def finish(self) -> Stream:
         """The stream in send order. Set-ups left without a G are an error of the planner."""
         if any(self._queue[leg] for leg in LEGS):
