@@ -323,6 +323,11 @@ class Line:
     def echo_pending(self) -> int:
         return len(self._expected)
 
+    def oldest_echo_age(self) -> float:
+        """Wall seconds since the oldest character still waiting for its echo was sent."""
+        with self._lock:
+            return time.monotonic() - self._expected[0][1] if self._expected else 0.0
+
     def wait_echo(self, deadline: float) -> None:
         """Wait until every character sent so far has echoed (or raise at ``deadline``)."""
         while self._expected:

@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from stewart_core.kinematics import inverse_kinematics
-from stewart_core.plan import Plan
+from stewart_core.motion import PresetProfile
+from stewart_core.plan import IndexerMove, Plan
 
 from .config import ConsoleConfig
 from .line import (
@@ -178,6 +179,10 @@ class LegTrack:
     """What one leg is doing during a run, to turn W3 (relative) into absolute steps."""
 
     origin: int | None = None  # absolute steps at the start of the unit's current move
+    # How much later than planned (plan seconds) the unit's latest G took effect: its move runs
+    # the planned profile that much later, so it is compared with the plan that much earlier.
+    shift: float = 0.0
+    busy_until: float = -math.inf  # plan time its current preset move ends
     deviation: float = 0.0  # last measured − planned, steps
     measured: bool = False
 
@@ -191,7 +196,7 @@ class RunContext:
     legs: list[LegTrack] = field(default_factory=lambda: [LegTrack() for _ in range(6)])
     poll_unit: int = 0
     # The poll awaiting its reply: unit, plan time of the latch, origin of the move it reads.
-    outstanding: tuple[int, float, int | None] | None = None
+    outstanding: tuple[int, float, int | None, float] | None = None
     last_progress: float = 0.0
     last_poll: float = 0.0
     moving_until: float = 0.0
@@ -392,7 +397,7 @@ class Worker:
             self.config.serial.baud,
             time_scale=self.time_scale,
             # Machine time, but never below what a loaded host may take to schedule a read.
-            echo_timeout=max(self.wall(0.15), 0.05),
+            echo_timeout=max(self.wall(0.15), 0.1),
             on_log=self.log,
         )
         line.open()
@@ -449,7 +454,7 @@ class Worker:
         """While legs move: a missing echo or reply is a fault within 0.15 s machine time."""
         self._strict = True
         if self.line is not None:
-            self.line.echo_timeout = max(self.wall(0.15), 0.05)
+            self.line.echo_timeout = max(self.wall(0.15), 0.1)
 
     def relaxed_timeouts(self) -> None:
         """At rest (connect, home, reset): allow a loaded host half a second more."""
@@ -599,7 +604,7 @@ class Worker:
         except Fault as exc:
             outcome = "fault"
             if exc.reason == "position_deviation" and self.line is not None:
-                # A leg that fell behind: stop everything, then ask the chain why.
+                # A leg off its plan: stop everything, then ask the chain why.
                 with contextlib.suppress(LinkError):
                     self.line.send_now("K")
                 exc = self.classify(exc)
@@ -679,14 +684,27 @@ class Worker:
                 send_at = ctx.t0 + self.wall(cmd.due)
                 self.idle_until(ctx, send_at, spin=True)
                 started = time.monotonic()
-                line.send(cmd.text)
+                acted = line.send(cmd.text)
                 late_ms = (started - send_at) * self.time_scale * 1000.0
                 line.stats.g_late_ms.append(max(late_ms, 0.0))
                 if late_ms > 5.0:
                     line.stats.deadline_misses += 1
-                for leg, origin_time in go_legs.get(index, ()):
-                    track = ctx.legs[leg - 1]
-                    track.origin = round(float(self._planned_abs(ctx, origin_time)[leg - 1]))
+                acted_at = (acted - ctx.t0) * self.time_scale
+                for move, from_rest in go_legs.get(index, ()):
+                    track = ctx.legs[move.leg - 1]
+                    # A G that reaches a unit still finishing its preset move waits for it.
+                    begins = max(acted_at, track.busy_until)
+                    # A late preset move runs its whole profile late; a late continuous-mode
+                    # G changes speed late, which is not a shift of the plan: no shift there.
+                    track.shift = begins - move.start if move.mode == "MN" else 0.0
+                    if move.mode == "MN":
+                        profile = PresetProfile(
+                            (move.steps or 0) / self.steps_per_rev, move.accel, move.velocity
+                        )
+                        track.busy_until = begins + profile.duration
+                    if from_rest:
+                        planned = self._planned_abs(ctx, move.start)[move.leg - 1]
+                        track.origin = round(float(planned))
             else:
                 self.idle_until(ctx, ctx.t0 + self.wall(cmd.after), spin=False)
                 done = line.send(cmd.text)
@@ -696,15 +714,15 @@ class Worker:
         self.idle_until(ctx, ctx.t0 + self.wall(plan.duration), spin=False)
         self.collect(ctx, wait=True)
 
-    def _go_legs(self, plan: Plan) -> dict[int, tuple[tuple[int, float], ...]]:
-        """For each G of the stream, the legs whose move from rest it starts, and when.
+    def _go_legs(self, plan: Plan) -> dict[int, tuple[tuple[IndexerMove, bool], ...]]:
+        """For each G of the stream: the moves it starts, and whether each starts from rest.
 
-        A G starts a new move (W3 counts from zero) for a leg at rest: every normal-mode
-        move, and a continuous-mode move after a stop. A move starts when its G's delimiter
-        reaches the chain: ``nbytes`` characters after the G's ``due``.
+        A G from rest starts a new move (W3 counts from zero): every normal-mode move, and a
+        continuous-mode move after a stop. A move starts when its G's delimiter reaches the
+        chain: ``nbytes`` characters after the G's ``due``.
         """
         char_time = 10.0 / plan.summary.baud
-        starts: list[tuple[float, int]] = []
+        starts: list[tuple[IndexerMove, bool]] = []
         for leg in range(1, 7):
             previous = None
             for move in plan.leg_moves(leg):
@@ -714,19 +732,19 @@ class Worker:
                     or previous.mode == "MN"
                     or previous.velocity == 0.0
                 )
-                if from_rest and not (move.mode == "MC" and move.velocity == 0.0):
-                    starts.append((move.start, leg))
+                stopping = move.mode == "MC" and move.velocity == 0.0
+                starts.append((move, from_rest and not stopping))
                 previous = move
-        out: dict[int, tuple[tuple[int, float], ...]] = {}
+        out: dict[int, tuple[tuple[IndexerMove, bool], ...]] = {}
         for index, cmd in enumerate(plan.commands):
             if not cmd.go:
                 continue
             acts = cmd.due + cmd.nbytes * char_time
             address = int(cmd.text[0]) if cmd.text[:1].isdigit() else None
             out[index] = tuple(
-                (leg, start)
-                for start, leg in starts
-                if abs(start - acts) < 1e-6 and (address is None or leg == address)
+                (move, from_rest)
+                for move, from_rest in starts
+                if abs(move.start - acts) < 1e-6 and (address is None or move.leg == address)
             )
         return out
 
@@ -775,10 +793,10 @@ class Worker:
         unit = ctx.poll_unit
         # W3 counts from the start of the move in progress when it is latched: remember that
         # move's origin now, before a later G starts another.
-        origin = ctx.legs[unit - 1].origin
+        origin, shift = ctx.legs[unit - 1].origin, ctx.legs[unit - 1].shift
         done = line.send(f"{unit}W3")
         latch = (done + line.char_time - ctx.t0) * self.time_scale
-        ctx.outstanding = (unit, latch, origin)
+        ctx.outstanding = (unit, latch, origin, shift)
         ctx.moving_until = done
 
     def collect(self, ctx: RunContext, wait: bool = False) -> None:
@@ -787,12 +805,15 @@ class Worker:
         assert line is not None
         if ctx.outstanding is None:
             return
-        unit, latch, origin = ctx.outstanding
+        unit, latch, origin, shift = ctx.outstanding
         reply: Reply | None
         reply = line.next_reply(self.wall(self.reply_timeout) + 0.05) if wait else line.poll_reply()
         if reply is None:
             age = time.monotonic() - (ctx.t0 + self.wall(latch))
             if wait or age > self.wall(self.reply_timeout) + 0.02:
+                if line.oldest_echo_age() > 4 * line.char_time + 0.01:
+                    # Our own characters are not coming back either: the chain is broken.
+                    raise LinkError(ECHO_TIMEOUT, f"no echo and no answer from unit {unit}")
                 raise Fault(
                     REPLY_TIMEOUT,
                     f"unit {unit} did not answer W3 within {self.reply_timeout * 1000:.0f} ms",
@@ -809,7 +830,10 @@ class Worker:
         if origin is None:
             return
         measured = origin + relative
-        planned = self._planned_abs(ctx, latch)
+        # Each leg against the plan delayed by its own latest G's lateness.
+        shifts = np.array([leg.shift for leg in ctx.legs])
+        shifts[unit - 1] = shift
+        planned = ctx.start_abs + np.diagonal(ctx.plan.leg_steps(latch - shifts))
         track.deviation = measured - float(planned[unit - 1])
         track.measured = True
         estimate = planned + np.array([leg.deviation for leg in ctx.legs])
@@ -824,7 +848,8 @@ class Worker:
             lengths=[float(v) for v in self.home_lengths + estimate * self.step_length],
         )
         # Allow for the poll's latch time being known only to the host's timing precision.
-        speed = abs(float(ctx.plan.leg_velocities(latch)[0, unit - 1])) * self.steps_per_rev
+        velocity = ctx.plan.leg_velocities(latch - shift)[0, unit - 1]
+        speed = abs(float(velocity)) * self.steps_per_rev
         uncertainty = 0.01 + 0.01 * self.time_scale
         if abs(track.deviation) > DEVIATION_LIMIT_STEPS + speed * uncertainty:
             raise Fault(
