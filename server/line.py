@@ -192,18 +192,21 @@ class Line:
         """Write ``text`` at once, ahead of anything queued (stop and emergency stop).
 
         A command cut short by the stop is ended with a space first, so the stop is a command
-        of its own and not the tail of another one.
+        of its own and not the tail of another one. Returns the wall time the first character
+        of ``text`` is completely on the wire.
         """
         data = (text + " ").encode("ascii")
         with self._lock:
             if self._last_byte not in DELIMITERS:
                 data = b" " + data
-        done_at = time.monotonic()
+        first_done = 0.0
         for byte in data:
             done_at = self._write_byte(byte, urgent=True)
+            if not first_done and byte not in DELIMITERS:
+                first_done = done_at
         if self._on_log is not None:
             self._on_log("tx", text)
-        return done_at
+        return first_done
 
     def _write_byte(self, byte: int, *, urgent: bool = False) -> float:
         with self._lock:
@@ -311,8 +314,17 @@ class Line:
     def error(self) -> LinkError | None:
         return self._error
 
-    def clear_error(self) -> None:
-        """Forget a standing echo fault and resynchronise (after the chain was probed)."""
+    def clear_error(self, settle: float = 0.0) -> None:
+        """Forget a standing echo fault and resynchronise.
+
+        ``settle``: wall seconds to let echoes still on their way come back first (after a
+        stop, its own echo is usually in flight), so they are not taken for the next command's.
+        """
+        deadline = time.monotonic() + settle
+        while self._expected and self._error is None and time.monotonic() < deadline:
+            time.sleep(0.001)
+        if settle and self._serial is not None:
+            time.sleep(min(settle, 4 * self.char_time + 0.002))
         with self._lock:
             self._error = None
             self._expected.clear()

@@ -470,7 +470,7 @@ class Worker:
             self.set_state("disconnected")
             return
         try:
-            self.line.clear_error()
+            self.line.clear_error(settle=self.wall(0.1) + 0.05)
             self.probe_chain()
         except (LinkError, Fault) as exc:
             self.report_fault(exc if isinstance(exc, Fault) else Fault(exc.reason, str(exc)))
@@ -920,8 +920,7 @@ class Worker:
         assert line is not None
         deadline = time.monotonic() + self.wall(1.6) + 0.5  # a reset keeps a unit busy 1 s
         while True:
-            time.sleep(self.wall(0.05))
-            line.clear_error()
+            line.clear_error(settle=self.wall(0.05))
             try:
                 found = self.probe_chain()
             except Aborted:
