@@ -60,9 +60,11 @@ HOMING_VELOCITY = 2.0  # rev/s
 POLL_INTERVAL = 0.005
 # A leg this far from where the plan puts it has lost or not made its steps.
 DEVIATION_LIMIT_STEPS = 2500
-# Continuous-mode timing jitter leaves a leg a few steps off at the end: trimmed by one
-# normal-mode move if within this, a fault beyond it.
-TRIM_LIMIT_STEPS = 2500
+# In continuous mode every G's timing error moves the rest of the leg's path (a speed change
+# made late), so a leg drifts from its plan without losing a step; it is allowed this much, and
+# trimmed by one normal-mode move at the end if within it.
+CONTINUOUS_DEVIATION_STEPS = 12500
+TRIM_LIMIT_STEPS = 12500
 
 
 class Fault(Exception):
@@ -183,6 +185,7 @@ class LegTrack:
     # the planned profile that much later, so it is compared with the plan that much earlier.
     shift: float = 0.0
     busy_until: float = -math.inf  # plan time its current preset move ends
+    continuous: bool = False  # its current move is in continuous mode
     deviation: float = 0.0  # last measured − planned, steps
     measured: bool = False
 
@@ -697,6 +700,7 @@ class Worker:
                     # A late preset move runs its whole profile late; a late continuous-mode
                     # G changes speed late, which is not a shift of the plan: no shift there.
                     track.shift = begins - move.start if move.mode == "MN" else 0.0
+                    track.continuous = move.mode == "MC"
                     if move.mode == "MN":
                         profile = PresetProfile(
                             (move.steps or 0) / self.steps_per_rev, move.accel, move.velocity
@@ -851,7 +855,8 @@ class Worker:
         velocity = ctx.plan.leg_velocities(latch - shift)[0, unit - 1]
         speed = abs(float(velocity)) * self.steps_per_rev
         uncertainty = 0.01 + 0.01 * self.time_scale
-        if abs(track.deviation) > DEVIATION_LIMIT_STEPS + speed * uncertainty:
+        limit = CONTINUOUS_DEVIATION_STEPS if track.continuous else DEVIATION_LIMIT_STEPS
+        if abs(track.deviation) > limit + speed * uncertainty:
             raise Fault(
                 "position_deviation",
                 f"unit {unit} is {track.deviation:+.0f} steps from its planned position "
