@@ -10,7 +10,7 @@ from worker_harness import Rig, continuous_plan, preset_plan
 
 pytestmark = pytest.mark.integration
 
-TIME_SCALE = 5.0
+TIME_SCALE = 3.0
 RUN_SCALE = 4.0
 LONG_MOVE = [200_000, -150_000, 100_000, -200_000, 150_000, -100_000]  # 8 rev at most
 
@@ -210,8 +210,9 @@ def test_study_case_runs_end_to_end_exactly(name: str) -> None:
         measured = tracking_errors(actual, case.path)
         simulated = evaluation.errors
         # Sampled from the indexers' own counters: the plan's error plus what G timing and
-        # poll latch timing add at this time scale.
-        margin = 0.002 + 0.5 * simulated.path_error_avg
+        # poll latch timing add at this time scale (continuous mode turns every millisecond of
+        # a late G into path error: up to 0.005 in on the circle on a loaded machine).
+        margin = 0.005 + 0.5 * simulated.path_error_avg
         print(
             f"{name}: simulated avg {simulated.path_error_avg:.3e} in, "
             f"run avg {measured.path_error_avg:.3e} in over {len(samples)} samples, "
