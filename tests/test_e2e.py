@@ -166,8 +166,16 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
         "--baud",
         str(BAUD),
     ]
+    log_path = tmp / "serve.log"
+    log_file = log_path.open("w")
     process = subprocess.Popen(
-        command, cwd=ROOT, env=env, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True
+        command,
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=log_file,
+        stdin=subprocess.DEVNULL,
+        text=True,
     )
     emulator_pid = None
     http = None
@@ -192,6 +200,9 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
             process.stdout.close()
         if emulator_pid is not None:
             end_process(emulator_pid)
+        log_file.close()
+        # Shown by pytest when the test failed: what the server said.
+        print(log_path.read_text()[-4000:])
 
 
 @pytest.fixture(scope="module")
@@ -209,7 +220,7 @@ def browser() -> Iterator[Any]:
 
 
 def lower_browser_priority(server_pid: int) -> None:
-    """Nice this test's browser below the console it drives.
+    """Nice this test's browser to the lowest priority (19), below the console it drives.
 
     With no GPU here, Chromium draws the 3D view in software and takes about a core of the
     machine's two whenever the view moves, which an operator's browser with a GPU does not;
@@ -234,7 +245,7 @@ def lower_browser_priority(server_pid: int) -> None:
             continue
         for task in Path(f"/proc/{pid}/task").glob("[0-9]*"):
             with contextlib.suppress(OSError):
-                os.setpriority(os.PRIO_PROCESS, int(task.name), 10)
+                os.setpriority(os.PRIO_PROCESS, int(task.name), 19)
 
 
 def emulator_state(control: str) -> dict[str, Any]:
@@ -376,8 +387,19 @@ def test_operator_session(served: Served, browser: Any) -> None:
     assert live["live_rate_hz"] >= 20.0, live
     spiral_run = served.get("/api/runs?limit=1")[0]
     assert spiral_run["state"] == "running"
+    # Every ordinary call the page may have in flight hangs (held here), more wait behind
+    # them: E-STOP must not wait for any of it.
+    held: list[Any] = []
+    history_calls = re.compile(r"/api/runs(\?|$)")
+    page.route(history_calls, held.append)
+    page.evaluate("() => { for (let i = 0; i < 5; i++) refreshHistory(); }")
+    page.wait_for_function("() => inflight === MAX_INFLIGHT && waiting.length > 0")
     page.click("#btn-estop")
     expect(page.locator("#state")).to_have_text("estopped", timeout=5_000)
+    assert page.evaluate("() => inflight") == 3  # still hanging: E-STOP went around them
+    for route in held:
+        route.continue_()
+    page.unroute(history_calls)
     spiral_row = page.locator(f'#history tr[data-run="{spiral_run["id"]}"]')
     expect(spiral_row).to_have_attribute("data-state", "estopped", timeout=10_000)
     assert progress(page) < 100
