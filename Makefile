@@ -16,8 +16,8 @@ run: $(STAMP)
 	$(BIN)/stewart serve --emulator
 
 lint: $(STAMP)
-	$(BIN)/ruff format --check .
-	$(BIN)/ruff check .
+	$(BIN)/ruff format --check --no-cache .
+	$(BIN)/ruff check --no-cache .
 	$(BIN)/mypy stewart_core
 
 # The end-to-end tests drive Debian's Chromium; install it when it is missing.
