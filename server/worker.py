@@ -181,6 +181,7 @@ class LegTrack:
     """What one leg is doing during a run, to turn W3 (relative) into absolute steps."""
 
     origin: int | None = None  # absolute steps at the start of the unit's current move
+    previous_origin: int | None = None  # the same for the move before it
     # How much later than planned (plan seconds) the unit's latest G took effect: its move runs
     # the planned profile that much later, so it is compared with the plan that much earlier.
     shift: float = 0.0
@@ -199,7 +200,7 @@ class RunContext:
     legs: list[LegTrack] = field(default_factory=lambda: [LegTrack() for _ in range(6)])
     poll_unit: int = 0
     # The poll awaiting its reply: unit, plan time of the latch, origin of the move it reads.
-    outstanding: tuple[int, float, int | None, float] | None = None
+    outstanding: tuple[int, float, tuple[int | None, int | None], float] | None = None
     last_progress: float = 0.0
     last_poll: float = 0.0
     moving_until: float = 0.0
@@ -708,6 +709,7 @@ class Worker:
                         track.busy_until = begins + profile.duration
                     if from_rest:
                         planned = self._planned_abs(ctx, move.start)[move.leg - 1]
+                        track.previous_origin = track.origin
                         track.origin = round(float(planned))
             else:
                 self.idle_until(ctx, ctx.t0 + self.wall(cmd.after), spin=False)
@@ -797,10 +799,11 @@ class Worker:
         unit = ctx.poll_unit
         # W3 counts from the start of the move in progress when it is latched: remember that
         # move's origin now, before a later G starts another.
-        origin, shift = ctx.legs[unit - 1].origin, ctx.legs[unit - 1].shift
+        track = ctx.legs[unit - 1]
+        origins = (track.origin, track.previous_origin)
         done = line.send(f"{unit}W3")
         latch = (done + line.char_time - ctx.t0) * self.time_scale
-        ctx.outstanding = (unit, latch, origin, shift)
+        ctx.outstanding = (unit, latch, origins, track.shift)
         ctx.moving_until = done
 
     def collect(self, ctx: RunContext, wait: bool = False) -> None:
@@ -809,7 +812,7 @@ class Worker:
         assert line is not None
         if ctx.outstanding is None:
             return
-        unit, latch, origin, shift = ctx.outstanding
+        unit, latch, origins, shift = ctx.outstanding
         reply: Reply | None
         reply = line.next_reply(self.wall(self.reply_timeout) + 0.05) if wait else line.poll_reply()
         if reply is None:
@@ -831,13 +834,16 @@ class Worker:
         raw = int(reply.text, 16)
         relative = raw - (1 << 32) if raw & (1 << 31) else raw
         track = ctx.legs[unit - 1]
-        if origin is None:
+        if origins[0] is None:
             return
-        measured = origin + relative
         # Each leg against the plan delayed by its own latest G's lateness.
         shifts = np.array([leg.shift for leg in ctx.legs])
         shifts[unit - 1] = shift
         planned = ctx.start_abs + np.diagonal(ctx.plan.leg_steps(latch - shifts))
+        # A G that reached a unit still finishing its move waits in the buffer: until it runs,
+        # W3 still counts the old move. Read it against whichever origin it fits.
+        candidates = [o + relative for o in origins if o is not None]
+        measured = min(candidates, key=lambda c: abs(c - float(planned[unit - 1])))
         track.deviation = measured - float(planned[unit - 1])
         track.measured = True
         estimate = planned + np.array([leg.deviation for leg in ctx.legs])

@@ -133,12 +133,12 @@ def test_emergency_stop_during_continuous_run(rig: Rig) -> None:
     rig.worker.send({"op": "execute", "run_id": 1, "plan": continuous_plan()})
     rig.wait(lambda e: e["type"] == "sample" and e["t"] > 1.0, what="motion under way")
     rig.worker.estop()
-    sent = rig.wait(lambda e: e["type"] == "estop_sent")
+    seen = rig.wait_each({"estop_sent", "done"})
     # Request to K on the line, wall clock (the benchmark measures it without time scaling).
-    assert sent["latency_ms"] < 10.0, sent
-    rig.wait_state("estopped")
-    done = rig.wait(lambda e: e["type"] == "done")
-    assert done["outcome"] == "estopped"
+    assert seen["estop_sent"]["latency_ms"] < 10.0, seen
+    assert seen["done"]["outcome"] == "estopped"
+    rig.worker.send({"op": "query"})
+    assert rig.wait(lambda e: e["type"] == "state")["state"] == "estopped"
     units = rig.emulator.request("state")["units"]
     assert all(u["velocity"] == 0 for u in units)
     positions = [u["steps"] for u in units]
@@ -151,8 +151,7 @@ def test_stop_decelerates_and_keeps_the_position_known(rig: Rig) -> None:
     rig.worker.send({"op": "execute", "run_id": 1, "plan": preset_plan(LONG_MOVE)})
     rig.wait(lambda e: e["type"] == "sample" and e["t"] > 1.0)
     rig.worker.stop()
-    rig.wait(lambda e: e["type"] == "stop_sent")
-    assert rig.wait(lambda e: e["type"] == "done")["outcome"] == "stopped"
+    assert rig.wait_each({"stop_sent", "done"})["done"]["outcome"] == "stopped"
     rig.wait_state("idle")
     # The next run first reads where the legs stopped, then approaches its start from there.
     rig.worker.send({"op": "execute", "run_id": 2, "plan": preset_plan([500] * 6)})

@@ -66,6 +66,20 @@ class Rig:
         ]
         raise AssertionError(f"timed out after {timeout} s waiting for {what}; recent: {recent}")
 
+    def wait_each(self, kinds: set[str], timeout: float = 20.0) -> dict[str, Event]:
+        """One event of each kind, in whatever order they come (a stop's report and the run's
+        end race each other)."""
+        found: dict[str, Event] = {}
+        self.wait(
+            lambda e: (
+                bool(found.setdefault(e["type"], e) if e["type"] in kinds else None)
+                and set(found) >= kinds
+            ),
+            timeout,
+            f"each of {sorted(kinds)}",
+        )
+        return found
+
     def wait_state(self, state: str, timeout: float = 20.0) -> Event:
         return self.wait(
             lambda e: e["type"] == "state" and e["state"] == state, timeout, f"state {state}"
