@@ -332,9 +332,6 @@ class Line:
             self._in_reply = False
         self.drain_replies()
 
-    def echo_pending(self) -> int:
-        return len(self._expected)
-
     def oldest_echo_age(self) -> float:
         """Wall seconds since the oldest character still waiting for its echo was sent."""
         with self._lock:

@@ -188,7 +188,6 @@ class LegTrack:
     busy_until: float = -math.inf  # plan time its current preset move ends
     continuous: bool = False  # its current move is in continuous mode
     deviation: float = 0.0  # last measured − planned, steps
-    measured: bool = False
 
 
 @dataclass
@@ -203,7 +202,6 @@ class RunContext:
     outstanding: tuple[int, float, tuple[int | None, int | None], float] | None = None
     last_progress: float = 0.0
     last_poll: float = 0.0
-    moving_until: float = 0.0
 
 
 class Worker:
@@ -804,7 +802,6 @@ class Worker:
         done = line.send(f"{unit}W3")
         latch = (done + line.char_time - ctx.t0) * self.time_scale
         ctx.outstanding = (unit, latch, origins, track.shift)
-        ctx.moving_until = done
 
     def collect(self, ctx: RunContext, wait: bool = False) -> None:
         """Turn the W3 reply, if it came, into a sample; a late reply is a fault."""
@@ -845,7 +842,6 @@ class Worker:
         candidates = [o + relative for o in origins if o is not None]
         measured = min(candidates, key=lambda c: abs(c - float(planned[unit - 1])))
         track.deviation = measured - float(planned[unit - 1])
-        track.measured = True
         estimate = planned + np.array([leg.deviation for leg in ctx.legs])
         estimate[unit - 1] = measured
         self.emit(

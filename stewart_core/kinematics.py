@@ -319,14 +319,14 @@ def _lu_solve(
         return delta, ok
 
 
-def hadamard_ratio(jac: FloatArray) -> FloatArray:
+def hadamard_ratio(jac: FloatArray, det: FloatArray) -> FloatArray:
     """|det A| / Π‖A_:j‖ per item (M,), in [0, 1]: 0 singular, tiny ill-conditioned.
 
     Independent of the columns' units (length vs angle), unlike a plain determinant.
+    ``jac`` is batch-last (6, 6, M) and ``det`` its determinants (M,).
     """
-    norms = np.linalg.norm(jac, axis=1).prod(axis=1)
-    det = np.abs(np.linalg.det(jac))
-    ratio: FloatArray = np.divide(det, norms, out=np.zeros(len(det)), where=norms > 0)
+    norms = np.sqrt((jac**2).sum(axis=0)).prod(axis=0)
+    ratio: FloatArray = np.divide(np.abs(det), norms, out=np.zeros(len(det)), where=norms > 0)
     return ratio
 
 
@@ -471,10 +471,9 @@ def _newton_chunk(
     converged = solved & (residual <= options.verify_tol)
     if converged.any():
         index = np.nonzero(converged)[0]
-        _, det, _ = block_lu_solve(final_jac[:, :, index], np.zeros((6, index.size)))
-        norms = np.sqrt((final_jac[:, :, index] ** 2).sum(axis=0)).prod(axis=0)
-        ratio = np.divide(np.abs(det), norms, out=np.zeros(index.size), where=norms > 0)
-        converged[index] = ratio >= options.min_hadamard_ratio
+        jac = final_jac[:, :, index]
+        _, det, _ = block_lu_solve(jac, np.zeros((6, index.size)))
+        converged[index] = hadamard_ratio(jac, det) >= options.min_hadamard_ratio
     unchecked = ~solved & np.isfinite(result).all(axis=1) & np.isfinite(lengths).all(axis=1)
     if unchecked.any():
         lk = inverse_kinematics(geometry, result[unchecked])
@@ -592,9 +591,9 @@ def _newton_single(
     )
     if not (done and residual <= options.verify_tol):
         return pose, False, iterations, residual
-    column_norms = math.prod(math.hypot(*column) for column in zip(*rows, strict=True))
-    determinant = abs(float(np.linalg.det(np.array(rows))))
-    well_conditioned = column_norms > 0 and determinant / column_norms >= options.min_hadamard_ratio
+    matrix = np.array(rows)
+    ratio = hadamard_ratio(matrix[:, :, None], np.array([np.linalg.det(matrix)]))[0]
+    well_conditioned = bool(ratio >= options.min_hadamard_ratio)
     return pose, well_conditioned, iterations, residual
 
 

@@ -200,7 +200,12 @@ class LegTrack:
 
     @classmethod
     def from_moves(cls, moves: Sequence[IndexerMove], steps_per_rev: int) -> LegTrack:
-        """The pieces of one leg's moves, in start order (see :func:`_replay` for the rules)."""
+        """The pieces of one leg's moves, in start order (SPEC §6).
+
+        MN moves start from rest and run their trapezoid; an MC move ramps from the speed the leg
+        has at its start to its own signed velocity. Within a move, later moves take over at
+        their start time.
+        """
         rows: list[tuple[float, float, float, float]] = []
         spr = float(steps_per_rev)
         base = speed = anchor = 0.0  # anchor: whole steps where the motion from rest began
@@ -359,16 +364,3 @@ def _continuous_run(
     if last_speed != 0.0:
         anchor = float(at_go[rests[-1]] + base_shift[rests[-1]])
     return table, position, last_speed, anchor
-
-
-def _replay(
-    moves: tuple[IndexerMove, ...], times: FloatArray, steps_per_rev: int
-) -> tuple[FloatArray, FloatArray]:
-    """Position (steps) and velocity (rev/s) of one leg running ``moves`` (SPEC §6).
-
-    MN moves start from rest and run their trapezoid; an MC move ramps from the speed the leg
-    has at its start to its own signed velocity. Within a move, later moves take over at their
-    start time. Vectorised through :class:`LegTrack`.
-    """
-    position, velocity = LegTrack.from_moves(moves, steps_per_rev).evaluate(times)
-    return position, velocity / steps_per_rev

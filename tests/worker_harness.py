@@ -98,6 +98,30 @@ class Rig:
         return wall * self.time_scale
 
 
+def manual_summary(
+    duration: float,
+    segments: int,
+    commands: Sequence[ScheduledCommand],
+    velocity: float,
+    accel: float,
+) -> PlanSummary:
+    """The summary of a hand-made plan that stays near the home pose, at 9600 baud."""
+    geometry = PlatformGeometry()
+    home = tuple(float(v) for v in inverse_kinematics(geometry, geometry.home))
+    lead = IndexerConfig().lead
+    return PlanSummary(
+        duration_s=duration,
+        segments=segments,
+        leg_min=home,
+        leg_max=home,
+        peak_speed=(velocity * lead,) * 6,
+        peak_accel=(accel * lead,) * 6,
+        total_bytes=sum(c.nbytes for c in commands),
+        peak_line_utilization=0.0,
+        baud=9600,
+    )
+
+
 def preset_plan(
     steps: Sequence[int], accel: float = 10.0, velocity: float = 1.0, start: float = 0.3
 ) -> Plan:
@@ -127,17 +151,7 @@ def preset_plan(
             )
     longest = max(abs(s) for s in steps) / indexer.steps_per_rev
     duration = acts + velocity / accel + longest / velocity + 0.1
-    summary = PlanSummary(
-        duration_s=duration,
-        segments=1,
-        leg_min=tuple(home),
-        leg_max=tuple(home),
-        peak_speed=(velocity * indexer.lead,) * 6,
-        peak_accel=(accel * indexer.lead,) * 6,
-        total_bytes=sum(c.nbytes for c in commands),
-        peak_line_utilization=0.0,
-        baud=9600,
-    )
+    summary = manual_summary(duration, 1, commands, velocity, accel)
     return Plan(
         planner="manual",
         params={},
@@ -174,17 +188,7 @@ def continuous_plan(velocity: float = 1.0, accel: float = 10.0, hold: float = 6.
         sign = 1 if unit % 2 else -1
         moves.append(IndexerMove(unit, "MC", start + 2 * char_time, accel, velocity, sign))
         moves.append(IndexerMove(unit, "MC", stop_at + 2 * char_time, accel, 0.0, sign))
-    summary = PlanSummary(
-        duration_s=stop_at + velocity / accel + 0.2,
-        segments=2,
-        leg_min=tuple(home),
-        leg_max=tuple(home),
-        peak_speed=(velocity * indexer.lead,) * 6,
-        peak_accel=(accel * indexer.lead,) * 6,
-        total_bytes=sum(c.nbytes for c in commands),
-        peak_line_utilization=0.0,
-        baud=9600,
-    )
+    summary = manual_summary(stop_at + velocity / accel + 0.2, 2, commands, velocity, accel)
     draft = Plan(
         "manual",
         {},
