@@ -6,7 +6,10 @@ the report's roll α about z, pitch β about y, yaw γ about x, in radians (eq 1
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -362,10 +365,11 @@ def forward_kinematics(
     ``max_iterations`` solves.
 
     An item is reported not converged when its lengths or start are non-finite or not positive,
-    its Jacobian is singular, an iterate turns non-finite, the cap is reached, the Jacobian at
-    the solution is ill-conditioned (:func:`hadamard_ratio` below ``min_hadamard_ratio``), or —
-    the final guard — IK (eq 16) of the result misses the lengths by more than ``verify_tol``.
-    A pose with ``converged`` True always reproduces its lengths.
+    its Jacobian is singular, an iterate turns non-finite, the cap is reached, the Jacobian of
+    its last step (of the start when that needs no step) is ill-conditioned
+    (:func:`hadamard_ratio` below ``min_hadamard_ratio``), or — the final guard — IK (eq 16)
+    of the result misses the lengths by more than ``verify_tol``. A pose with ``converged``
+    True always reproduces its lengths.
 
     Args:
         lengths: (N, 6) or (6,).
@@ -375,19 +379,15 @@ def forward_kinematics(
     """
     lengths_b, _ = _as_batch(lengths, "lengths")
     n_items = lengths_b.shape[0]
-    if initial is None:
-        start = np.broadcast_to(geometry.home, (n_items, 6))
-    else:
-        start = np.asarray(initial, dtype=float)
-        if start.shape not in ((6,), (n_items, 6)):
-            raise ValueError(f"initial must have shape (6,) or ({n_items}, 6), got {start.shape}")
-        start = np.broadcast_to(start, (n_items, 6))
+    start = geometry.home if initial is None else np.asarray(initial, dtype=float)
+    if start.shape not in ((6,), (n_items, 6)):
+        raise ValueError(f"initial must have shape (6,) or ({n_items}, 6), got {start.shape}")
     if max_iterations < 1:
         raise ValueError("max_iterations must be >= 1")
     options = _Tolerances(tol_f, tol_a, max_iterations, min_hadamard_ratio, verify_tol)
     if n_items == 1:
         # One item: plain floats beat a dozen tiny array operations per iteration.
-        pose, ok, count, res = _newton_single(geometry, lengths_b[0], start[0], options)
+        pose, ok, count, res = _newton_single(geometry, lengths_b[0], start.reshape(6), options)
         return ForwardResult(
             poses=pose[None, :],
             converged=np.array([ok]),
@@ -398,6 +398,7 @@ def forward_kinematics(
     converged = np.zeros(n_items, dtype=bool)
     iterations = np.zeros(n_items, dtype=np.int64)
     residual = np.full(n_items, np.inf)
+    start = np.broadcast_to(start, (n_items, 6))
     for lo in range(0, n_items, _CHUNK):
         hi = min(lo + _CHUNK, n_items)
         chunk = _newton_chunk(geometry, lengths_b[lo:hi], start[lo:hi], options)
@@ -411,74 +412,86 @@ def _newton_chunk(
     start: FloatArray,
     options: _Tolerances,
 ) -> tuple[FloatArray, BoolArray, IntArray, FloatArray]:
-    """Algorithm 1 on one chunk of items; see :func:`forward_kinematics`."""
+    """Algorithm 1 on one chunk of items; see :func:`forward_kinematics`.
+
+    Items still iterating form a working set, batch-last. Finished items stay in it, masked,
+    until a quarter of it has finished: compacting every pass costs more than the few
+    columns it saves, since most items finish on the same pass.
+    """
     tol_f, tol_a, max_iterations = options.tol_f, options.tol_a, options.max_iterations
     count = lengths.shape[0]
     poses = np.array(start.T, dtype=float)  # (6, M): batch-last for fast elementwise work
     targets = np.ascontiguousarray(lengths.T)
     iterations = np.zeros(count, dtype=np.int64)
+    residual = np.full(count, np.inf)
+    ratio = np.zeros(count)  # Hadamard ratio of the Jacobian of each item's last step
     failed = ~(np.isfinite(targets).all(axis=0) & np.isfinite(poses).all(axis=0))
     failed |= ~(targets > 0).all(axis=0)
     done = np.zeros(count, dtype=bool)
-    final_f = np.zeros((6, count))
-    final_jac = np.zeros((6, 6, count))
-    settled = np.zeros(count, dtype=bool)
-    active = np.nonzero(~failed)[0]
+    work = np.nonzero(~failed)[0]
+    a, t = poses[:, work], targets[:, work]
+    live = np.ones(work.size, dtype=bool)
+    settled = np.zeros(work.size, dtype=bool)
+    steps = np.zeros(work.size, dtype=np.int64)
+    step_ratio = np.zeros(work.size)
     # A = ∂f/∂a depends on a only, so items that start from one pose share the first Jacobian:
     # factor it once (a cold start from home is the common case).
-    shared_start = active.size > 1 and bool((poses[:, active] == poses[:, active[:1]]).all())
-    for _ in range(max_iterations + 1):
-        if active.size == 0:
+    shared_start = work.size > 1 and bool((a == a[:, :1]).all())
+    for sweep in range(max_iterations + 1):
+        if work.size == 0:
             break
-        a = poses[:, active]
-        first = shared_start and iterations[active[0]] == 0
-        f, jac = fk_residual_and_jacobian(
-            geometry,
-            a[:, :1] if first else a,
-            targets[:, active[:1]] if first else targets[:, active],
-        )
-        if first:
-            f = _residual(geometry, a, targets[:, active])
-        small_f = (np.abs(f).sum(axis=0) < tol_f) | settled[active]
-        if small_f.any():
-            finished_now = active[small_f]
-            done[finished_now] = True
-            final_f[:, finished_now] = f[:, small_f]
-            final_jac[:, :, finished_now] = jac[:, :, :1] if first else jac[:, :, small_f]
-        stepping = ~small_f & (iterations[active] < max_iterations)
-        active, a, f = active[stepping], a[:, stepping], f[:, stepping]
-        if active.size == 0:
-            break
-        if first:
-            delta, solvable = _lu_solve(np.moveaxis(jac, 2, 0), -f.T, shared=True)
-            delta = delta.T
+        shared = shared_start and sweep == 0
+        if shared:
+            f = _residual(geometry, a, t)
+            _, jac = fk_residual_and_jacobian(geometry, a[:, :1], t[:, :1])
         else:
-            delta, _, solvable = block_lu_solve(jac[:, :, stepping], -f)
-        finite = np.isfinite(delta).all(axis=0) & solvable
-        a += np.where(finite, delta, 0.0)
-        poses[:, active] = a
-        iterations[active] += 1
-        # A step below tol_a ends the item; one more pass evaluates f and A at its final pose.
-        settled[active] = finite & (np.abs(delta).sum(axis=0) < tol_a)
-        failed[active[~finite]] = True
-        active = active[finite]
+            f, jac = fk_residual_and_jacobian(geometry, a, t)
+        finish = live & ((np.abs(f).sum(axis=0) < tol_f) | settled)
+        if finish.any():
+            if sweep == 0:  # the start solves it: no step was taken, judge the start
+                step_ratio[finish] = _conditioning(jac[:, :, :1] if shared else jac[:, :, finish])
+            index = work[finish]
+            reached = np.sqrt(np.maximum(f[:, finish] + t[:, finish] ** 2, 0.0))
+            residual[index] = np.abs(reached - t[:, finish]).max(axis=0)
+            ratio[index] = step_ratio[finish]
+            done[index] = True
+            live &= ~finish
+        if sweep == max_iterations or not live.any():
+            break
+        if shared:
+            delta, solvable = _lu_solve(jac.transpose(2, 0, 1), -f.T, shared=True)
+            delta = delta.T
+            step_ratio[:] = _conditioning(jac)[0]
+        else:
+            delta, det, solvable = block_lu_solve(jac, -f)
+            step_ratio = hadamard_ratio(jac, det)
+        finite = solvable & np.isfinite(delta).all(axis=0)
+        failed[work[live & ~finite]] = True
+        live &= finite
+        a += np.where(live, delta, 0.0)
+        steps += live
+        # A step below tol_a ends the item; one more pass evaluates f at its final pose.
+        settled = np.abs(delta).sum(axis=0) < tol_a
+        if np.count_nonzero(live) < 0.75 * work.size:
+            poses[:, work], iterations[work] = a, steps
+            work, a, t = work[live], a[:, live], t[:, live]
+            settled, steps, step_ratio = settled[live], steps[live], step_ratio[live]
+            live = np.ones(work.size, dtype=bool)
+    poses[:, work], iterations[work] = a, steps
     result = np.ascontiguousarray(poses.T)
-    # Final guard: IK in the vector form of eq 5–10 at the solution, |q_i| against l_i.
-    residual = np.full(count, np.inf)
     solved = done & ~failed
-    reached = np.sqrt(np.maximum(final_f[:, solved] + targets[:, solved] ** 2, 0.0))
-    residual[solved] = np.abs(reached - targets[:, solved]).max(axis=0)
-    converged = solved & (residual <= options.verify_tol)
-    if converged.any():
-        index = np.nonzero(converged)[0]
-        jac = final_jac[:, :, index]
-        _, det, _ = block_lu_solve(jac, np.zeros((6, index.size)))
-        converged[index] = hadamard_ratio(jac, det) >= options.min_hadamard_ratio
+    converged = solved & (residual <= options.verify_tol) & (ratio >= options.min_hadamard_ratio)
+    # Final guard for the rest: IK (eq 16) of the last iterate, for the residual they report.
     unchecked = ~solved & np.isfinite(result).all(axis=1) & np.isfinite(lengths).all(axis=1)
     if unchecked.any():
         lk = inverse_kinematics(geometry, result[unchecked])
         residual[unchecked] = np.abs(lk - lengths[unchecked]).max(axis=1)
     return result, converged, iterations, residual
+
+
+def _conditioning(jac: FloatArray) -> FloatArray:
+    """:func:`hadamard_ratio` of a few batch-last Jacobians (6, 6, M), by LAPACK determinants."""
+    return hadamard_ratio(jac, np.linalg.det(jac.transpose(2, 0, 1)))
 
 
 def _adjugate3(m: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -560,47 +573,136 @@ def _newton_single(
     The final check uses the leg vectors of eq 5–10 at the solution (|q_i| against l_i).
     """
     tol_f, tol_a, max_iterations = options.tol_f, options.tol_a, options.max_iterations
-    targets = [float(v) for v in lengths]
-    a = [float(v) for v in start]
+    targets = lengths.tolist()
+    a = start.tolist()
     if not all(math.isfinite(v) for v in (*targets, *a)) or min(targets) <= 0.0:
         return np.array(a), False, 0, math.inf
+    legs = _legs(geometry, targets)
+    # From the home pose the first Jacobian is always the same: factored once per geometry.
+    home = _home_step(geometry) if a == list(geometry.home_pose) else None
     done = False
     iterations = 0
+    last_step: tuple[list[list[float]], _LU] | None = None
     while True:
-        f, rows = _eval_single(geometry, a, targets)
-        if done or sum(abs(v) for v in f) < tol_f:
+        if home is not None and iterations == 0:
+            f = [sq - leg[4] for sq, leg in zip(home.squared_lengths, legs, strict=True)]
+            half_jac = home.half_jacobian
+        else:
+            f, half_jac = _eval_single(legs, a)
+        if done or sum(map(abs, f)) < tol_f:
             done = True
             break
         if iterations >= max_iterations:
             break
-        try:
-            delta = np.linalg.solve(np.array(rows), np.array(f)).tolist()
-        except np.linalg.LinAlgError:
+        # ½A·δ = ½f, and a − δ is the step of eq 29.
+        step: tuple[list[float], _LU] | None
+        if home is not None and iterations == 0:
+            step = [0.5 * sum(map(operator.mul, row, f)) for row in home.inverse], home.lu
+        else:
+            step = _lu_solve6(half_jac, [0.5 * v for v in f])
+        if step is None or not math.isfinite(sum(step[0])):
             break
-        if not all(math.isfinite(v) for v in delta):
-            break
+        delta, factors = step
         a = [ai - di for ai, di in zip(a, delta, strict=True)]
         iterations += 1
+        last_step = half_jac, factors
         # Σ|δa| below tol_a: stop after one more evaluation at the final pose, for the checks.
-        done = sum(abs(v) for v in delta) < tol_a
+        done = sum(map(abs, delta)) < tol_a
     pose = np.array(a)
-    if not all(math.isfinite(v) for v in (*a, *f)):
+    if not math.isfinite(sum(a) + sum(f)):
         return pose, False, iterations, math.inf
     residual = max(
         abs(math.sqrt(max(fi + li * li, 0.0)) - li) for fi, li in zip(f, targets, strict=True)
     )
     if not (done and residual <= options.verify_tol):
         return pose, False, iterations, residual
-    matrix = np.array(rows)
-    ratio = hadamard_ratio(matrix[:, :, None], np.array([np.linalg.det(matrix)]))[0]
-    well_conditioned = bool(ratio >= options.min_hadamard_ratio)
+    if last_step is None:  # the start solves it: judge the Jacobian there
+        at_start = _lu_solve6(half_jac, f)
+        if at_start is None:
+            return pose, False, iterations, residual
+        last_step = half_jac, at_start[1]
+    # Hadamard ratio of the last step's Jacobian; the factor ½ cancels in it.
+    matrix, factors = last_step
+    det = factors.det()
+    norms = math.prod(math.hypot(*column) for column in zip(*matrix, strict=True))
+    well_conditioned = norms > 0.0 and abs(det) / norms >= options.min_hadamard_ratio
     return pose, well_conditioned, iterations, residual
 
 
+@dataclass(frozen=True)
+class _HomeStep:
+    """l_i² at the home pose, ½A there (eq 20–29), its inverse and its LU factors."""
+
+    squared_lengths: list[float]
+    half_jacobian: list[list[float]]
+    inverse: list[list[float]]
+    lu: _LU
+
+
+@functools.lru_cache(maxsize=16)
+def _home_step(geometry: PlatformGeometry) -> _HomeStep | None:
+    """The first Newton step's matrix from the home pose, or None where it is singular."""
+    # With l_i = 0, f_i of eq 18 is l_i² at the pose.
+    squared, half_jac = _eval_single(_legs(geometry, [0.0] * 6), list(geometry.home_pose))
+    solved = _lu_solve6(half_jac, squared)
+    if solved is None:
+        return None
+    inverse = np.linalg.inv(np.array(half_jac)).tolist()
+    return _HomeStep(squared, half_jac, inverse, solved[1])
+
+
+def _legs(
+    geometry: PlatformGeometry, lengths: list[float]
+) -> list[tuple[float, float, float, float, float]]:
+    """b_ix, b_iy, p_ix, p_iy and l_i² per leg, the constants of :func:`_eval_single`."""
+    return [
+        (bx, by, px, py, length * length)
+        for (bx, by, _), (px, py, _), length in zip(
+            geometry.base_points.tolist(), geometry.payload_points.tolist(), lengths, strict=True
+        )
+    ]
+
+
+@dataclass(frozen=True)
+class _LU:
+    """LAPACK's LU factors of one matrix: PA = LU, with the row swaps in ``pivots``."""
+
+    lu: FloatArray
+    pivots: NDArray[np.int32]
+
+    def det(self) -> float:
+        det = float(np.prod(self.lu.diagonal()))
+        swaps = sum(1 for i, p in enumerate(self.pivots.tolist()) if p != i)
+        return -det if swaps % 2 else det
+
+
+@functools.cache
+def _gesv() -> Callable[..., tuple[FloatArray, NDArray[np.int32], FloatArray, int]]:
+    """LAPACK dgesv, imported on first use (scipy.linalg takes a quarter second to load)."""
+    from scipy.linalg.lapack import dgesv
+
+    return dgesv  # type: ignore[no-any-return]
+
+
+def _lu_solve6(matrix: list[list[float]], rhs: list[float]) -> tuple[list[float], _LU] | None:
+    """Solve one 6×6 system by LU decomposition with partial pivoting (LAPACK gesv).
+
+    Returns x and the factors, or None where A is exactly singular. LAPACK is called directly:
+    for one small system, ``numpy.linalg.solve``'s checks cost more than the solve.
+    """
+    lu, pivots, x, info = _gesv()(matrix, rhs)
+    if info != 0:
+        return None
+    return x.tolist(), _LU(lu, pivots)
+
+
 def _eval_single(
-    geometry: PlatformGeometry, a: list[float], lengths: list[float]
+    legs: list[tuple[float, float, float, float, float]], a: list[float]
 ) -> tuple[list[float], list[list[float]]]:
-    """f_i (eq 18) and the rows of A (eq 20–29) at one pose, with Python floats."""
+    """f_i (eq 18) and the rows of ½A (eq 20–29) at one pose, with Python floats.
+
+    ``legs`` holds b_ix, b_iy, p_ix, p_iy and l_i² per leg.
+    """
     x, y, z, alpha, beta, gamma = a
     ca, sa = math.cos(alpha), math.sin(alpha)
     cb, sb = math.cos(beta), math.sin(beta)
@@ -611,23 +713,21 @@ def _eval_single(
     r31, r32, r33 = -sb, cb * sg, cb * cg
     f: list[float] = []
     rows: list[list[float]] = []
-    for (bx, by, _), (px, py, _), length in zip(
-        geometry.base_points.tolist(), geometry.payload_points.tolist(), lengths, strict=True
-    ):
+    for bx, by, px, py, length_sq in legs:
         xi, yi = x - bx, y - by
         u = r11 * px + r12 * py
         v = r21 * px + r22 * py
         w = r31 * px + r32 * py
         qx, qy, qz = xi + u, yi + v, z + w
-        f.append(qx * qx + qy * qy + qz * qz - length * length)
+        f.append(qx * qx + qy * qy + qz * qz - length_sq)
         rows.append(
             [
-                2.0 * qx,
-                2.0 * qy,
-                2.0 * qz,
-                2.0 * (yi * u - xi * v),
-                2.0 * ((xi * ca + yi * sa) * w - (px * cb + py * sbsg) * z),
-                2.0 * py * (xi * r13 + yi * r23 + z * r33),
+                qx,
+                qy,
+                qz,
+                yi * u - xi * v,
+                (xi * ca + yi * sa) * w - (px * cb + py * sbsg) * z,
+                py * (xi * r13 + yi * r23 + z * r33),
             ]
         )
     return f, rows

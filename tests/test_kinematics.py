@@ -198,6 +198,19 @@ def test_iteration_cap_is_reported() -> None:
     assert capped.iterations[0] == 1
 
 
+def test_start_that_solves_it_takes_no_step() -> None:
+    pose = np.array([0.5, -0.3, 21.0, 0.05, -0.02, 0.1])
+    lengths = inverse_kinematics(GEOMETRY, pose)
+    home_lengths = inverse_kinematics(GEOMETRY, GEOMETRY.home)
+    single = forward_kinematics(GEOMETRY, lengths, initial=pose)
+    batch = forward_kinematics(GEOMETRY, np.stack([lengths, lengths]), initial=pose)
+    cold = forward_kinematics(GEOMETRY, np.stack([home_lengths, lengths]))
+    assert single.converged[0] and single.iterations[0] == 0
+    assert batch.converged.all() and (batch.iterations == 0).all()
+    assert cold.converged.all() and cold.iterations.tolist()[0] == 0
+    assert forward_kinematics(GEOMETRY, home_lengths).iterations[0] == 0
+
+
 def test_singular_configuration_is_not_converged() -> None:
     # A flat platform in the base plane: every leg lies in the plane, ∂f/∂z = 0 for all legs.
     flat = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
