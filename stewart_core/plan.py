@@ -8,9 +8,9 @@ the operator what the line and the legs will go through.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,14 +25,16 @@ Mode = Literal["MN", "MC"]
 RAMP_EPS = 1e-9
 
 
-@dataclass(frozen=True)
-class IndexerMove:
+class IndexerMove(NamedTuple):
     """One leg's move as the indexer runs it, every value already quantized.
 
     leg: 1–6. mode: "MN" (preset: ``steps`` signed, trapezoid/triangle from rest) or "MC"
     (continuous: ramp from the current speed to ``direction``·``velocity`` at ``accel`` and hold).
     start: seconds from the plan's start at which its G goes out. accel in rev/s², velocity in
     rev/s (magnitude), direction +1/−1 (+ lengthens the leg).
+
+    A named tuple, like :class:`ScheduledCommand`: immutable, and cheap to make by the
+    hundred thousand (a long continuous-mode plan has one per leg and segment).
     """
 
     leg: int
@@ -44,8 +46,7 @@ class IndexerMove:
     steps: int | None = None
 
 
-@dataclass(frozen=True)
-class ScheduledCommand:
+class ScheduledCommand(NamedTuple):
     """One command of the stream. ``text`` has no delimiter (one space or CR follows on the line).
 
     For a G (``go`` True) ``due`` is the time it must go out; for a set-up command, the time by
@@ -61,6 +62,101 @@ class ScheduledCommand:
     @property
     def nbytes(self) -> int:
         return len(self.text) + 1
+
+
+class CommandStream(Sequence[ScheduledCommand]):
+    """The command stream in send order, held as columns: ``due``, ``text``, ``go``, ``after``.
+
+    A sequence of :class:`ScheduledCommand` to whoever reads it command by command (the
+    worker, the CLI); the checks and the summary read the columns. A long continuous-mode plan
+    has over 100,000 commands, which as objects would cost the memory and the garbage
+    collector's time of as many tuples. Immutable: the arrays are read-only.
+    """
+
+    __slots__ = ("after", "due", "go", "text")
+
+    due: FloatArray
+    text: tuple[str, ...]
+    go: NDArray[np.bool_]
+    after: FloatArray
+
+    def __init__(
+        self,
+        due: Sequence[float] | FloatArray,
+        text: Sequence[str],
+        go: Sequence[bool] | NDArray[np.bool_],
+        after: Sequence[float] | FloatArray,
+    ) -> None:
+        arrays = {
+            "due": np.array(due, dtype=float),
+            "go": np.array(go, dtype=bool),
+            "after": np.array(after, dtype=float),
+        }
+        texts = tuple(text)
+        if any(len(column) != len(texts) for column in arrays.values()):
+            raise ValueError("command stream columns differ in length")
+        for name, column in arrays.items():
+            column.setflags(write=False)
+            object.__setattr__(self, name, column)
+        object.__setattr__(self, "text", texts)
+
+    @classmethod
+    def of(cls, commands: Sequence[ScheduledCommand]) -> CommandStream:
+        """The stream of ``commands`` (any sequence of them; a stream is returned as it is)."""
+        if isinstance(commands, CommandStream):
+            return commands
+        if not commands:
+            return cls([], [], [], [])
+        due, text, go, after = zip(*commands, strict=True)
+        return cls(due, text, go, after)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError("a command stream is immutable")
+
+    def __len__(self) -> int:
+        return len(self.text)
+
+    @overload
+    def __getitem__(self, index: int) -> ScheduledCommand: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> CommandStream: ...
+
+    def __getitem__(self, index: int | slice) -> ScheduledCommand | CommandStream:
+        if isinstance(index, slice):
+            return CommandStream(
+                self.due[index], self.text[index], self.go[index], self.after[index]
+            )
+        return ScheduledCommand(
+            float(self.due[index]), self.text[index], bool(self.go[index]), float(self.after[index])
+        )
+
+    def __iter__(self) -> Iterator[ScheduledCommand]:
+        columns = (self.due.tolist(), self.text, self.go.tolist(), self.after.tolist())
+        return map(ScheduledCommand, *columns)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, CommandStream):
+            return NotImplemented
+        return (
+            self.text == other.text
+            and np.array_equal(self.due, other.due)
+            and np.array_equal(self.go, other.go)
+            and np.array_equal(self.after, other.after)
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"CommandStream({len(self)} commands)"
+
+    def __reduce__(self) -> tuple[type[CommandStream], tuple[Any, ...]]:
+        return CommandStream, (self.due, self.text, self.go, self.after)
+
+    @property
+    def nbytes(self) -> NDArray[np.int64]:
+        """Characters each command takes on the line, its delimiter included."""
+        return np.fromiter(map(len, self.text), np.int64, len(self.text)) + 1
 
 
 @dataclass(frozen=True)
@@ -111,7 +207,7 @@ class Plan:
     indexer: IndexerConfig
     start_lengths: tuple[float, ...]
     moves: tuple[IndexerMove, ...]
-    commands: tuple[ScheduledCommand, ...]
+    commands: CommandStream
     final_steps: tuple[int, ...]
     summary: PlanSummary
     path_start: float = 0.0
@@ -121,8 +217,8 @@ class Plan:
     )
 
     def __post_init__(self) -> None:
-        legs = tuple(tuple(m for m in self.moves if m.leg == leg) for leg in range(1, 7))
-        object.__setattr__(self, "_legs", legs)
+        object.__setattr__(self, "commands", CommandStream.of(self.commands))
+        object.__setattr__(self, "_legs", moves_by_leg(self.moves))
 
     @property
     def tracks(self) -> tuple[LegTrack, ...]:
@@ -177,6 +273,14 @@ class Plan:
         for leg in range(6):
             out[:, leg] = tracks[leg].evaluate(times)[1] / spr
         return out
+
+
+def moves_by_leg(moves: Sequence[IndexerMove]) -> tuple[tuple[IndexerMove, ...], ...]:
+    """Legs 1–6's moves, each leg's in the order they come in ``moves``."""
+    legs: tuple[list[IndexerMove], ...] = ([], [], [], [], [], [])
+    for move in moves:
+        legs[move.leg - 1].append(move)
+    return tuple(map(tuple, legs))
 
 
 @dataclass(frozen=True)
@@ -315,9 +419,10 @@ def _continuous_run(
     speed, anchor), or None when a ramp is cut short by the next G (the loop handles that).
     """
     n = len(moves)
-    start = np.fromiter((m.start for m in moves), float, n)
-    target = np.fromiter((m.direction * m.velocity for m in moves), float, n) * spr
-    accel = np.fromiter((m.accel for m in moves), float, n) * spr
+    _, _, starts, accels, velocities, directions, _ = zip(*moves, strict=True)
+    start = np.array(starts, dtype=float)
+    target = np.array(directions, dtype=float) * np.array(velocities, dtype=float) * spr
+    accel = np.array(accels, dtype=float) * spr
     end = np.append(start[1:], math.inf if following is None else following)
     speed = np.concatenate([[0.0], target[:-1]])
     change = target - speed

@@ -20,7 +20,6 @@ the leg, the time, the value and the limit ("leg 3 reaches 34.21 in at t = 4.10 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,26 +79,40 @@ class MoveTable:
     def of(cls, moves: tuple[IndexerMove, ...]) -> MoveTable:
         if not moves:
             moves = (IndexerMove(1, "MN", 0.0, 1.0, 1.0, 1, 0),)
+        # Columns by transposing the named tuples: one pass in C, not one per field.
         n = len(moves)
-
-        def column(values: Iterable[float]) -> FloatArray:
-            return np.fromiter(values, float, n)
-
+        leg, mode, start, accel, velocity, direction, steps = zip(*moves, strict=True)
         return cls(
-            np.fromiter((m.leg for m in moves), np.int64, n),
-            np.fromiter((m.mode == "MN" for m in moves), bool, n),
-            column(m.start for m in moves),
-            column(m.accel for m in moves),
-            column(m.velocity for m in moves),
-            column(m.direction for m in moves),
-            column(m.steps or 0 for m in moves),
+            np.fromiter(leg, np.int64, n),
+            np.fromiter(map("MN".__eq__, mode), bool, n),
+            np.fromiter(start, float, n),
+            np.fromiter(accel, float, n),
+            np.fromiter(velocity, float, n),
+            np.fromiter(direction, float, n),
+            np.fromiter((d or 0 for d in steps), float, n),  # MC moves have None
+        )
+
+    def of_leg(self, leg: int) -> MoveTable:
+        """The rows of one leg, in the same order."""
+        rows = self.leg == leg
+        return MoveTable(
+            self.leg[rows],
+            self.preset[rows],
+            self.start[rows],
+            self.accel[rows],
+            self.velocity[rows],
+            self.direction[rows],
+            self.steps[rows],
         )
 
 
-def check_commands(plan: Plan, unit: str = "in") -> None:
-    """Values every move sends: on the grid, in the indexer's ranges, within the limits."""
+def check_commands(plan: Plan, unit: str = "in", table: MoveTable | None = None) -> None:
+    """Values every move sends: on the grid, in the indexer's ranges, within the limits.
+
+    ``table``: the plan's moves as a :class:`MoveTable`, when the caller has it already.
+    """
     ix = plan.indexer
-    table = MoveTable.of(plan.moves)
+    table = table or MoveTable.of(plan.moves)
     scale = 10.0**ix.decimals
     suspect = np.zeros(table.start.shape, dtype=bool)
     for values, (low, high), stop_ok in (
@@ -198,18 +211,20 @@ def _accelerates(plan: Plan, move: IndexerMove) -> bool:
     return bool(np.any(track.accel[max(k - 1, 0) : k + 2] != 0.0))
 
 
-def check_sequence(plan: Plan) -> None:
+def check_sequence(plan: Plan, table: MoveTable | None = None) -> None:
     """Moves in an order the indexers can run: rest before MN, ramps done, no reversal in motion.
 
     Vectorised per leg: the leg's speed just before each G, and when the indexer's buffer
-    moves on after it (a preset move's end, a continuous ramp's end).
+    moves on after it (a preset move's end, a continuous ramp's end). ``table`` as in
+    :func:`check_commands`.
     """
     spr = plan.indexer.steps_per_rev
+    every = table or MoveTable.of(plan.moves)
     for leg in range(1, 7):
         moves = plan.leg_moves(leg)
         track = plan.leg_track(leg)
         if moves:
-            table = MoveTable.of(moves)
+            table = every.of_leg(leg)
             v = track.evaluate(table.start - 1e-12)[1] / spr
             moving = np.abs(v) > 1e-9
             bad = table.preset & moving
@@ -316,12 +331,10 @@ def check_line(plan: Plan, line: LineModel) -> float:
     commands = plan.commands
     if not commands:
         return math.inf
-    count = len(commands)
     per_char = line.char_time / line.budget
-    cost = np.fromiter((len(c.text) + 1 for c in commands), float, count) * per_char
-    due = np.fromiter((c.due for c in commands), float, count)
-    go = np.fromiter((c.go for c in commands), bool, count)
-    ready = np.where(go, due, np.fromiter((c.after for c in commands), float, count))
+    cost = commands.nbytes * per_char
+    due, go = commands.due, commands.go
+    ready = np.where(go, due, commands.after)
     total = np.cumsum(cost)
     before = total - cost
     cursor = np.maximum.accumulate(ready - before) + total
@@ -433,8 +446,9 @@ def validate(
     rate = (simulation.times.size - 1) / span if span > 0 else math.inf
     if rate < min(rate_hz, MIN_RATE_HZ) - 1e-6:
         raise ValueError(f"the simulation samples at {rate:.1f} Hz; validation needs ≥ 100 Hz")
-    check_commands(plan, geometry.unit)
-    check_sequence(plan)
+    table = MoveTable.of(plan.moves)
+    check_commands(plan, geometry.unit, table)
+    check_sequence(plan, table)
     slack = check_line(plan, line)
     check_motion(plan, geometry, simulation)
     return ValidationReport(

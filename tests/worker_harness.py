@@ -17,7 +17,7 @@ from server.emulator import EmulatorProcess
 from server.worker import WorkerHandle
 from stewart_core import PlatformGeometry, inverse_kinematics
 from stewart_core.indexer import IndexerConfig, format_number
-from stewart_core.plan import IndexerMove, Plan, PlanSummary, ScheduledCommand
+from stewart_core.plan import CommandStream, IndexerMove, Plan, PlanSummary, ScheduledCommand
 
 Event = dict[str, Any]
 
@@ -159,7 +159,7 @@ def preset_plan(
         indexer=indexer,
         start_lengths=tuple(float(v) for v in home),
         moves=tuple(moves),
-        commands=tuple(commands),
+        commands=CommandStream.of(commands),
         final_steps=tuple(int(s) for s in steps),
         summary=summary,
     )

@@ -12,6 +12,7 @@ the simulation replays cannot disagree.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar, Self
@@ -26,7 +27,15 @@ from ..indexer import IndexerConfig, command, format_distance, format_number
 from ..kinematics import inverse_kinematics
 from ..line import LineModel
 from ..paths import GripperPath, payload_poses
-from ..plan import IndexerMove, LegTrack, Mode, Plan, PlanSummary, ScheduledCommand
+from ..plan import (
+    CommandStream,
+    IndexerMove,
+    LegTrack,
+    Mode,
+    Plan,
+    PlanSummary,
+    moves_by_leg,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -147,10 +156,10 @@ class _Unit:
 
 @dataclass(frozen=True)
 class Stream:
-    """A finished stream: moves, commands, send start of each command, path offset."""
+    """A finished stream: moves, commands, the send start of each command, path offset."""
 
     moves: tuple[IndexerMove, ...]
-    commands: tuple[ScheduledCommand, ...]
+    commands: CommandStream
     sent: FloatArray
     path_start: float
     late: tuple[tuple[float, float], ...]
@@ -440,10 +449,9 @@ class StreamBuilder:
         """The stream in send order. Set-ups left without a G are an error of the planner."""
         if any(self._queue[leg] for leg in LEGS):
             raise ValueError("set-up commands queued with no G to use them")
-        commands = tuple(map(ScheduledCommand, self._due, self._text, self._is_go, self._after))
         return Stream(
             moves=tuple(self._moves),
-            commands=commands,
+            commands=CommandStream(self._due, self._text, self._is_go, self._after),
             sent=np.array(self._sent_at),
             path_start=self.offset or 0.0,
             late=tuple(self._late),
@@ -473,20 +481,16 @@ def grid_ceil(indexer: IndexerConfig, value: float) -> float:
 # -- the finished plan -------------------------------------------------------------------------
 
 
-def line_utilization(
-    commands: Sequence[ScheduledCommand], sent: FloatArray, line: LineModel
-) -> float:
+def line_utilization(stream: Stream, line: LineModel) -> float:
     """Peak share of the host → chain wire the commands occupy in any window of
     :data:`UTILIZATION_WINDOW_S` from the first G on (the lead-in burst before it is excluded:
     nothing moves yet)."""
-    if not commands:
+    go = stream.commands.go
+    if not go.any():
         return 0.0
-    go_index = next((i for i, c in enumerate(commands) if c.go), None)
-    if go_index is None:
-        return 0.0
-    begin = sent[go_index:]
-    nbytes = np.fromiter((len(c.text) + 1 for c in commands[go_index:]), float)
-    end = begin + nbytes * line.char_time
+    go_index = int(np.argmax(go))
+    begin = stream.sent[go_index:]
+    end = begin + stream.commands.nbytes[go_index:] * line.char_time
     busy = np.concatenate([[0.0], np.cumsum(end - begin)])
     window = UTILIZATION_WINDOW_S
     # Busy time in [s, s + W] for s at each command's start: whole commands by index, the last
@@ -511,8 +515,7 @@ def assemble(
 ) -> Plan:
     """The Plan of a finished stream, with its summary figures (SPEC §7)."""
     spr = indexer.steps_per_rev
-    by_leg = [tuple(m for m in stream.moves if m.leg == leg) for leg in LEGS]
-    tracks = tuple(LegTrack.from_moves(moves, spr) for moves in by_leg)
+    tracks = tuple(LegTrack.from_moves(moves, spr) for moves in moves_by_leg(stream.moves))
     step = indexer.step_length
     leg_min, leg_max, peak_speed, peak_accel = [], [], [], []
     end = 0.0
@@ -525,11 +528,9 @@ def assemble(
         peak_speed.append(float(max(np.abs(track.velocity).max(), np.abs(end_v).max()) * step))
         peak_accel.append(float(np.abs(track.accel).max() * step))
         end = max(end, float(track.start[-1]))
-    sizes = [len(c.text) + 1 for c in stream.commands]
-    last_command = max(
-        (c.due + size * line.char_time for c, size in zip(stream.commands, sizes, strict=True)),
-        default=0.0,
-    )
+    nbytes = stream.commands.nbytes
+    ends = stream.commands.due + nbytes * line.char_time
+    last_command = float(ends.max()) if ends.size else 0.0
     summary = PlanSummary(
         duration_s=max(end, last_command),
         segments=segments,
@@ -537,8 +538,8 @@ def assemble(
         leg_max=tuple(leg_max),
         peak_speed=tuple(peak_speed),
         peak_accel=tuple(peak_accel),
-        total_bytes=sum(sizes),
-        peak_line_utilization=line_utilization(stream.commands, stream.sent, line),
+        total_bytes=int(nbytes.sum()),
+        peak_line_utilization=line_utilization(stream, line),
         baud=line.baud,
     )
     plan = Plan(
@@ -547,7 +548,7 @@ def assemble(
         path=path.to_dict(),
         indexer=indexer,
         start_lengths=targets.start_lengths,
-        moves=tuple(sorted(stream.moves, key=lambda m: (m.start, m.leg))),
+        moves=tuple(sorted(stream.moves, key=operator.attrgetter("start", "leg"))),
         commands=stream.commands,
         final_steps=targets.final_steps,
         summary=summary,
