@@ -123,9 +123,11 @@ def plan(
     max_accel = indexer.max_acceleration * spr
     builder = StreamBuilder(indexer, line, CommandStyle())
     states = {leg: LegState() for leg in LEGS}
+    leg_states = [states[leg] for leg in LEGS]  # the same objects, in leg order
     decimals = indexer.decimals
     scale = 10.0**decimals
     to_grid = scale / spr  # steps/s (or steps/s²) → grid units of V (or A)
+    accel_limit = indexer.max_acceleration
     nominal = path.duration / n
     low, high = LOOKAHEAD_RANGE
     clock = 0.0
@@ -135,34 +137,33 @@ def plan(
         if override is not None:
             duration, left = override
             override = (duration, left - 1) if left > 1 else None
-        target_row, stop_row = rows[j + 1], stops[j]
-        wanted = {leg: target_row[leg - 1] - states[leg].position for leg in LEGS}
+        stop_row = stops[j]
+        wanted = [t - s.position for t, s in zip(rows[j + 1], leg_states, strict=True)]
         # Look-ahead (step 5): the stopping legs' t' = 2Δ/v₀ sets this and the next segment.
-        stopping = [leg for leg in LEGS if stop_row[leg - 1]]
         rests = [
-            2.0 * abs(wanted[leg] / states[leg].speed)
-            for leg in stopping
-            if states[leg].speed * wanted[leg] > 0
+            2.0 * abs(w / s.speed)
+            for w, s, stop in zip(wanted, leg_states, stop_row, strict=True)
+            if stop and s.speed * w > 0
         ]
         if rests and override is None:
             longest = FINAL_STOP_MAX if j == n - 1 else high
             duration = min(max(max(rests), low * nominal), longest * nominal)
             override = (duration, 1)
+        ramp_time = rho * duration
         values: list[tuple[float, float, int]] = []
-        for leg in LEGS:
-            state = states[leg]
+        for state, w, stop in zip(leg_states, wanted, stop_row, strict=True):
             v0 = state.speed
-            if stop_row[leg - 1]:
+            if stop:
                 v1 = 0.0
-                if v0 * wanted[leg] > 0:
-                    accel = max(v0 * v0 / (2.0 * abs(wanted[leg])), abs(v0) / duration)
+                if v0 * w > 0:
+                    accel = max(v0 * v0 / (2.0 * abs(w)), abs(v0) / duration)
                 else:
-                    accel = abs(v0) / (rho * duration)
+                    accel = abs(v0) / ramp_time
             else:
-                v1, accel = ramp_and_hold(wanted[leg], v0, duration, rho, max_accel)
+                v1, accel = ramp_and_hold(w, v0, duration, rho, max_accel)
                 if v0 != 0 and v1 * v0 < 0:
                     # A moving leg cannot reverse (PROTOCOL: H waits for rest): stop instead.
-                    v1, accel = 0.0, min(abs(v0) / (rho * duration), max_accel)
+                    v1, accel = 0.0, min(abs(v0) / ramp_time, max_accel)
             velocity = round(round(abs(v1) * to_grid) / scale, decimals)
             direction = 1 if v1 > 0 else -1 if v1 < 0 else (1 if v0 >= 0 else -1)
             # A for the quantized V, rounded up: the ramp ends no later than the exact one.
@@ -172,11 +173,11 @@ def plan(
             accel_q = max(math.ceil(wanted_accel - 1e-9), 1) / scale
             if accel <= max_accel + 1e-9:
                 # Within the limit before rounding: stay there (the ramp lasts a little longer).
-                accel_q = min(accel_q, indexer.max_acceleration)
+                accel_q = min(accel_q, accel_limit)
             values.append((accel_q, velocity, direction))
-        for leg, move in zip(LEGS, builder.continuous_segment(values, clock), strict=True):
-            v1 = move.direction * move.velocity * spr
-            advance(states[leg], v1, move.accel * spr, duration)
+        moves = builder.continuous_segment(values, clock)
+        for state, move in zip(leg_states, moves, strict=True):
+            advance(state, move.direction * move.velocity * spr, move.accel * spr, duration)
         clock += duration
     land(builder, states, final, clock, indexer)
     return assemble(NAME, params, path, indexer, line, targets, builder.finish(), n)

@@ -45,6 +45,11 @@ LEGS = (1, 2, 3, 4, 5, 6)
 #: Window over which the summary's peak line utilization is measured, seconds.
 UTILIZATION_WINDOW_S = 1.0
 
+#: Slack before the first G beyond the line time its set-ups take, seconds: the lead-in is
+#: sent back to back while the host is busiest (starting the run), so a few milliseconds of
+#: scheduling delay there must not make the first G late.
+LEAD_IN_MARGIN_S = 0.02
+
 
 # -- parameters --------------------------------------------------------------------------------
 
@@ -169,7 +174,8 @@ class StreamBuilder:
     """Writes set-ups and Gs, schedules them on the line and records the moves they start.
 
     Times given to :meth:`go` are **path times**; the builder fixes the offset to plan time at
-    the first G (once the first set-ups are on the line). A G is sent exactly at its due time
+    the first G (once the first set-ups are on the line, and :data:`LEAD_IN_MARGIN_S` later).
+    A G is sent exactly at its due time
     and acts when its delimiter arrives, ``nbytes`` character times later: that instant is the
     move's ``start``. Set-ups wait in a queue per leg; before each G the builder sends the ones
     that G needs, and any others that fit in the time left before it (earliest first), so a
@@ -337,7 +343,7 @@ class StreamBuilder:
             wire = self.line.wire_time(len(text) + 1)
             if self.offset is None:
                 self._send_queued(LEGS, None)
-                due = self.cursor
+                due = self.cursor + LEAD_IN_MARGIN_S
                 self.offset = due + wire - at
             else:
                 desired = at + self.offset - wire
@@ -382,7 +388,7 @@ class StreamBuilder:
         same stream and moves as :meth:`prepare` for each leg followed by ``go(LEGS, at)`` —
         without the queue, for the planners' segment loops, which call it thousands of times.
         """
-        if self.offset is None or any(self._queue[leg] for leg in LEGS):
+        if self.offset is None or any(self._queue.values()):
             for leg, (accel, velocity, direction) in zip(LEGS, values, strict=True):
                 self.prepare(leg, "MC", accel, velocity, direction=direction, hint=at)
             self.go(LEGS, at, strict=True)
@@ -392,13 +398,15 @@ class StreamBuilder:
         text_out, after_out, sent_out = self._text, self._after, self._sent_at
         due_out, go_out = self._due, self._is_go
         first = len(text_out)
+        units = self.units
         for leg, (accel, velocity, direction) in zip(LEGS, values, strict=True):
-            unit = self.units[leg]
+            unit = units[leg]
             after = unit.last_go_due
-            for text in self._texts(unit, leg, "MC", accel, velocity, direction):
+            texts = self._texts(unit, leg, "MC", accel, velocity, direction)
+            text_out.extend(texts)
+            after_out.extend([after] * len(texts))
+            for text in texts:
                 start = cursor if cursor > after else after
-                text_out.append(text)
-                after_out.append(after)
                 sent_out.append(start)
                 cursor = start + (len(text) + 1) * per_char
         wire = 2 * self.line.char_time
@@ -416,14 +424,15 @@ class StreamBuilder:
         self.cursor = max(cursor, due) + 2 * per_char
         start = due + wire
         moves = []
+        current = self._current
         for leg in LEGS:
-            unit = self.units[leg]
+            unit = units[leg]
             unit.last_go_due = due
             move = IndexerMove(
                 leg, "MC", start, unit.accel or 0.0, unit.velocity or 0.0, unit.direction or 1
             )
             moves.append(move)
-            self._current[leg] = move
+            current[leg] = move
         self._moves.extend(moves)
         return moves
 
