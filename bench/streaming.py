@@ -131,7 +131,7 @@ def run_rate(baud: int, directory: Path, quick: bool) -> dict[str, Any]:
             track(geometry, case.path, times - plan.path_start, lengths), case.path
         )
         # Emergency stop in the middle of runs: request to K on the line.
-        latencies = []
+        latencies, line_waits = [], []
         for attempt in range(1 if quick else 3):
             if attempt:
                 session.worker.send({"op": "reset"})
@@ -142,7 +142,9 @@ def run_rate(baud: int, directory: Path, quick: bool) -> dict[str, Any]:
             time.sleep(0.5 + 0.3 * attempt)
             mark = len(session.seen)
             session.worker.estop()
-            latencies.append(session.wait("estop_sent")["latency_ms"])
+            sent = session.wait("estop_sent")
+            latencies.append(sent["latency_ms"])
+            line_waits.append(sent["line_wait_ms"])
             # The run's end and the stop's report race each other: either may come first.
             if not any(e["type"] == "done" for e in session.seen[mark:]):
                 session.wait("done")
@@ -164,6 +166,7 @@ def run_rate(baud: int, directory: Path, quick: bool) -> dict[str, Any]:
         "g_late_ms": {"p50": late["p50"], "p99": late["p99"], "max": late["max"]},
         "g_count": late["count"],
         "deadline_misses": stats["deadline_misses"],
+        "misses": stats["misses"],
         "baseline_g_late_ms": {
             "p50": percentile(base_late, 50),
             "p99": percentile(base_late, 99),
@@ -173,6 +176,8 @@ def run_rate(baud: int, directory: Path, quick: bool) -> dict[str, Any]:
         "estop_latency_ms": {
             "median": statistics.median(latencies),
             "max": max(latencies),
+            # The part the line imposed (character in flight, space ending a cut command).
+            "line_wait_median": statistics.median(line_waits),
             "char_time_ms": 10000.0 / baud,
         },
         "trim_steps": done["trim_steps"],
@@ -211,9 +216,12 @@ def main() -> int:
             f"(baseline {base['p50']:.3f}/{base['p99']:.3f}/{base['max']:.3f} ms, "
             f"p99 ratio {r['p99_ratio_vs_baseline']:.2f}), {r['deadline_misses']} deadline misses"
         )
+        for miss in r["misses"]:
+            print(f"         missed: #{miss['index']} {miss['text']} {miss['late_ms']:.3f} ms late")
         print(
             f"       E-stop latency median {r['estop_latency_ms']['median']:.3f} ms, "
-            f"max {r['estop_latency_ms']['max']:.3f} ms (one character: "
+            f"max {r['estop_latency_ms']['max']:.3f} ms, of which the line "
+            f"{r['estop_latency_ms']['line_wait_median']:.3f} ms (one character: "
             f"{r['estop_latency_ms']['char_time_ms']:.3f} ms)"
         )
         print(

@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import serial
 
@@ -39,6 +40,10 @@ class Aborted(Exception):
     """A stop or emergency stop was requested: the operation in progress must end now."""
 
 
+#: How many deadline misses :class:`LinkStats` keeps in detail.
+MISSES_KEPT = 20
+
+
 @dataclass
 class LinkStats:
     """Bytes each way, utilization, G lateness, deadline misses, retries and faults."""
@@ -51,6 +56,14 @@ class LinkStats:
     deadline_misses: int = 0
     retries: int = 0
     faults: int = 0
+    # The first misses, for the operator: (command index, text, ms late).
+    misses: list[tuple[int, str, float]] = field(default_factory=list)
+
+    def miss(self, index: int, text: str, late_ms: float) -> None:
+        """Count a command that went out, or finished, after its deadline."""
+        self.deadline_misses += 1
+        if len(self.misses) < MISSES_KEPT:
+            self.misses.append((index, text, late_ms))
 
     def to_dict(self, time_scale: float) -> dict[str, object]:
         elapsed = max(time.monotonic() - self.started, 1e-9)
@@ -72,10 +85,22 @@ class LinkStats:
                 "count": len(late),
             },
             "deadline_misses": self.deadline_misses,
+            "misses": [
+                {"index": index, "text": text, "late_ms": late} for index, text, late in self.misses
+            ],
             "retries": self.retries,
             "faults": self.faults,
             "time_scale": time_scale,
         }
+
+
+class UrgentSend(NamedTuple):
+    """When an urgent command's first character is completely on the wire (``done``), and
+    the earliest the line let it start (``line_ready``: after the character in flight and the
+    space that ends a command the stop cut short). Wall seconds."""
+
+    done: float
+    line_ready: float
 
 
 @dataclass
@@ -188,15 +213,15 @@ class Line:
             self._on_log("tx", text)
         return done_at
 
-    def send_now(self, text: str) -> float:
+    def send_now(self, text: str) -> UrgentSend:
         """Write ``text`` at once, ahead of anything queued (stop and emergency stop).
 
         A command cut short by the stop is ended with a space first, so the stop is a command
-        of its own and not the tail of another one. Returns the wall time the first character
-        of ``text`` is completely on the wire.
+        of its own and not the tail of another one.
         """
         data = (text + " ").encode("ascii")
         with self._lock:
+            line_free = max(self._line_free_at, time.monotonic())
             if self._last_byte not in DELIMITERS:
                 data = b" " + data
         first_done = 0.0
@@ -206,7 +231,7 @@ class Line:
                 first_done = done_at
         if self._on_log is not None:
             self._on_log("tx", text)
-        return first_done
+        return UrgentSend(first_done, line_free + (len(data) - len(text) - 1) * self.char_time)
 
     def _write_byte(self, byte: int, *, urgent: bool = False) -> float:
         with self._lock:

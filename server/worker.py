@@ -376,14 +376,18 @@ class Worker:
                 return
             line.abort.set()
             try:
-                sent = line.send_now(kind.decode())
+                sent, line_ready = line.send_now(kind.decode())
             except LinkError:
-                sent = time.monotonic()
-            latency = (sent - line.char_time - requested) * 1000.0
+                sent = line_ready = time.monotonic()
+            starts = sent - line.char_time
+            latency = max(starts - requested, 0.0) * 1000.0
+            # What the line imposed: the character in flight, the space that ends a cut command.
+            line_wait = min(max(line_ready - requested, 0.0) * 1000.0, latency)
             self.emit(
                 "estop_sent" if kind == ESTOP else "stop_sent",
-                latency_ms=max(latency, 0.0),
-                latency_machine_ms=max(latency, 0.0) * self.time_scale,
+                latency_ms=latency,
+                latency_machine_ms=latency * self.time_scale,
+                line_wait_ms=line_wait,
             )
             if kind == ESTOP:
                 self.homed = False
@@ -679,8 +683,8 @@ class Worker:
         line = self.line
         assert line is not None
         plan = ctx.plan
-        ctx.t0 = time.monotonic() + 0.005
         go_legs = self._go_legs(plan)
+        ctx.t0 = time.monotonic() + 0.005
         for index, cmd in enumerate(plan.commands):
             if cmd.go:
                 send_at = ctx.t0 + self.wall(cmd.due)
@@ -690,7 +694,7 @@ class Worker:
                 late_ms = (started - send_at) * self.time_scale * 1000.0
                 line.stats.g_late_ms.append(max(late_ms, 0.0))
                 if late_ms > 5.0:
-                    line.stats.deadline_misses += 1
+                    line.stats.miss(index, cmd.text, late_ms)
                 acted_at = (acted - ctx.t0) * self.time_scale
                 for move, from_rest in go_legs.get(index, ()):
                     track = ctx.legs[move.leg - 1]
@@ -712,8 +716,9 @@ class Worker:
             else:
                 self.idle_until(ctx, ctx.t0 + self.wall(cmd.after), spin=False)
                 done = line.send(cmd.text)
-                if done > ctx.t0 + self.wall(cmd.due) + 1e-4:
-                    line.stats.deadline_misses += 1
+                over = done - (ctx.t0 + self.wall(cmd.due))
+                if over > 1e-4:
+                    line.stats.miss(index, cmd.text, over * self.time_scale * 1000.0)
             self.collect(ctx)
         self.idle_until(ctx, ctx.t0 + self.wall(plan.duration), spin=False)
         self.collect(ctx, wait=True)

@@ -8,6 +8,8 @@ from collections.abc import Iterator
 import pytest
 from worker_harness import Rig, continuous_plan, preset_plan
 
+from server.line import MISSES_KEPT, LinkStats
+
 pytestmark = pytest.mark.integration
 
 TIME_SCALE = 3.0
@@ -136,6 +138,8 @@ def test_emergency_stop_during_continuous_run(rig: Rig) -> None:
     seen = rig.wait_each({"estop_sent", "done"})
     # Request to K on the line, wall clock (the benchmark measures it without time scaling).
     assert seen["estop_sent"]["latency_ms"] < 10.0, seen
+    # Part of it the line imposed: the character in flight, the space ending a cut command.
+    assert 0.0 <= seen["estop_sent"]["line_wait_ms"] <= seen["estop_sent"]["latency_ms"]
     assert seen["done"]["outcome"] == "estopped"
     rig.worker.send({"op": "query"})
     assert rig.wait(lambda e: e["type"] == "state")["state"] == "estopped"
@@ -220,3 +224,13 @@ def test_study_case_runs_end_to_end_exactly(name: str) -> None:
         assert measured.path_error_avg <= simulated.path_error_avg + margin
     finally:
         rig.close()
+
+
+def test_link_statistics_keep_the_first_misses_in_detail() -> None:
+    stats = LinkStats()
+    for index in range(MISSES_KEPT + 5):
+        stats.miss(index, "1A12.5", 0.5)
+    report = stats.to_dict(time_scale=1.0)
+    assert report["deadline_misses"] == MISSES_KEPT + 5
+    assert len(report["misses"]) == MISSES_KEPT
+    assert report["misses"][0] == {"index": 0, "text": "1A12.5", "late_ms": 0.5}
