@@ -11,6 +11,7 @@ import math
 import operator
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -621,11 +622,11 @@ def _newton_single(
         if at_start is None:
             return pose, False, iterations, residual
         last_step = half_jac, at_start[1]
-    # Hadamard ratio of the last step's Jacobian; the factor ½ cancels in it.
+    # Hadamard ratio of the last step's Jacobian; the factor ½ cancels in it. In plain floats,
+    # like the rest of this path: :func:`hadamard_ratio` on one matrix costs 15 µs more.
     matrix, factors = last_step
-    det = factors.det()
     norms = math.prod(math.hypot(*column) for column in zip(*matrix, strict=True))
-    well_conditioned = norms > 0.0 and abs(det) / norms >= options.min_hadamard_ratio
+    well_conditioned = norms > 0.0 and abs(factors.det()) / norms >= options.min_hadamard_ratio
     return pose, well_conditioned, iterations, residual
 
 
@@ -644,11 +645,12 @@ def _home_step(geometry: PlatformGeometry) -> _HomeStep | None:
     """The first Newton step's matrix from the home pose, or None where it is singular."""
     # With l_i = 0, f_i of eq 18 is l_i² at the pose.
     squared, half_jac = _eval_single(_legs(geometry, [0.0] * 6), list(geometry.home_pose))
-    solved = _lu_solve6(half_jac, squared)
+    # Solved against the identity: the inverse and the factors in one decomposition.
+    solved = _lu_solve6(half_jac, np.eye(6).tolist())
     if solved is None:
         return None
-    inverse = np.linalg.inv(np.array(half_jac)).tolist()
-    return _HomeStep(squared, half_jac, inverse, solved[1])
+    inverse, factors = solved
+    return _HomeStep(squared, half_jac, inverse, factors)
 
 
 def _legs(
@@ -684,10 +686,21 @@ def _gesv() -> Callable[..., tuple[FloatArray, NDArray[np.int32], FloatArray, in
     return dgesv  # type: ignore[no-any-return]
 
 
-def _lu_solve6(matrix: list[list[float]], rhs: list[float]) -> tuple[list[float], _LU] | None:
-    """Solve one 6×6 system by LU decomposition with partial pivoting (LAPACK gesv).
+@overload
+def _lu_solve6(matrix: list[list[float]], rhs: list[float]) -> tuple[list[float], _LU] | None: ...
 
-    Returns x and the factors, or None where A is exactly singular. LAPACK is called directly:
+
+@overload
+def _lu_solve6(
+    matrix: list[list[float]], rhs: list[list[float]]
+) -> tuple[list[list[float]], _LU] | None: ...
+
+
+def _lu_solve6(matrix: list[list[float]], rhs: Any) -> tuple[Any, _LU] | None:
+    """Solve A·x = b for one 6×6 A by LU decomposition with partial pivoting (LAPACK gesv).
+
+    ``rhs`` is one right-hand side (6 numbers) or several (6 rows). Returns x, shaped as
+    ``rhs``, and the factors, or None where A is exactly singular. LAPACK is called directly:
     for one small system, ``numpy.linalg.solve``'s checks cost more than the solve.
     """
     lu, pivots, x, info = _gesv()(matrix, rhs)

@@ -73,12 +73,14 @@ class CommandStream(Sequence[ScheduledCommand]):
     collector's time of as many tuples. Immutable: the arrays are read-only.
     """
 
-    __slots__ = ("after", "due", "go", "text")
+    __slots__ = ("after", "due", "go", "nbytes", "text")
 
     due: FloatArray
     text: tuple[str, ...]
     go: NDArray[np.bool_]
     after: FloatArray
+    #: Characters each command takes on the line, its delimiter included.
+    nbytes: NDArray[np.int64]
 
     def __init__(
         self,
@@ -95,6 +97,7 @@ class CommandStream(Sequence[ScheduledCommand]):
         texts = tuple(text)
         if any(len(column) != len(texts) for column in arrays.values()):
             raise ValueError("command stream columns differ in length")
+        arrays["nbytes"] = np.fromiter(map(len, texts), np.int64, len(texts)) + 1
         for name, column in arrays.items():
             column.setflags(write=False)
             object.__setattr__(self, name, column)
@@ -152,11 +155,6 @@ class CommandStream(Sequence[ScheduledCommand]):
 
     def __reduce__(self) -> tuple[type[CommandStream], tuple[Any, ...]]:
         return CommandStream, (self.due, self.text, self.go, self.after)
-
-    @property
-    def nbytes(self) -> NDArray[np.int64]:
-        """Characters each command takes on the line, its delimiter included."""
-        return np.fromiter(map(len, self.text), np.int64, len(self.text)) + 1
 
 
 @dataclass(frozen=True)
