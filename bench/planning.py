@@ -17,7 +17,7 @@ import json
 import platform
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +88,7 @@ def timed(path: GripperPath, planner: Any, line: LineModel, repeats: int) -> dic
     return min(runs, key=lambda r: r["total"])
 
 
-def replay_masked(moves: tuple[IndexerMove, ...], times: np.ndarray, spr: int) -> np.ndarray:
+def replay_masked(moves: Sequence[IndexerMove], times: np.ndarray, spr: int) -> np.ndarray:
     """The leg replay as first written: every move evaluated over every later sample."""
     position = np.zeros_like(times)
     base, speed = 0.0, 0.0

@@ -157,6 +157,144 @@ class CommandStream(Sequence[ScheduledCommand]):
         return CommandStream, (self.due, self.text, self.go, self.after)
 
 
+class MoveTable(Sequence[IndexerMove]):
+    """Moves held as columns: ``leg``, ``preset`` (MN), ``start``, ``accel``, ``velocity``,
+    ``direction`` and ``steps`` (0 for an MC move).
+
+    A sequence of :class:`IndexerMove` to whoever reads it move by move (the worker, the
+    tests); the checks, the replay and the summary read the columns. A long continuous-mode
+    plan has a move per leg and segment, 60,000 for 10,000 segments. Immutable, like
+    :class:`CommandStream`.
+    """
+
+    __slots__ = ("accel", "direction", "leg", "preset", "start", "steps", "velocity")
+
+    leg: NDArray[np.int64]
+    preset: NDArray[np.bool_]
+    start: FloatArray
+    accel: FloatArray
+    velocity: FloatArray
+    direction: NDArray[np.int64]
+    steps: NDArray[np.int64]
+
+    def __init__(
+        self,
+        leg: ArrayLike,
+        preset: ArrayLike,
+        start: ArrayLike,
+        accel: ArrayLike,
+        velocity: ArrayLike,
+        direction: ArrayLike,
+        steps: ArrayLike,
+    ) -> None:
+        columns = {
+            "leg": np.array(leg, dtype=np.int64),
+            "preset": np.array(preset, dtype=bool),
+            "start": np.array(start, dtype=float),
+            "accel": np.array(accel, dtype=float),
+            "velocity": np.array(velocity, dtype=float),
+            "direction": np.array(direction, dtype=np.int64),
+            "steps": np.array(steps, dtype=np.int64),
+        }
+        size = columns["leg"].shape
+        for name, column in columns.items():
+            if column.ndim != 1 or column.shape != size:
+                raise ValueError("move table columns must be one-dimensional and of one length")
+            column.setflags(write=False)
+            object.__setattr__(self, name, column)
+
+    @classmethod
+    def of(cls, moves: Sequence[IndexerMove]) -> MoveTable:
+        """The table of ``moves`` (any sequence of them; a table is returned as it is)."""
+        if isinstance(moves, MoveTable):
+            return moves
+        if not moves:
+            return cls([], [], [], [], [], [], [])
+        # Columns by transposing the named tuples: one pass in C, not one per field.
+        leg, mode, start, accel, velocity, direction, steps = zip(*moves, strict=True)
+        preset = [m == "MN" for m in mode]
+        return cls(leg, preset, start, accel, velocity, direction, [d or 0 for d in steps])
+
+    @classmethod
+    def concatenate(cls, tables: Sequence[MoveTable]) -> MoveTable:
+        """One table of ``tables``' moves, in their order."""
+        if not tables:
+            return cls.of(())
+        columns = zip(*map(_columns, tables), strict=True)
+        return cls(*(np.concatenate(column) for column in columns))
+
+    def take(self, rows: NDArray[np.int64] | NDArray[np.bool_] | slice) -> MoveTable:
+        """The rows ``rows`` selects (indices, a mask or a slice), in that order."""
+        return MoveTable(*(column[rows] for column in _columns(self)))
+
+    def of_leg(self, leg: int) -> MoveTable:
+        """Leg ``leg``'s moves, in this table's order."""
+        return self.take(self.leg == leg)
+
+    def in_start_order(self) -> MoveTable:
+        """The moves by start time, legs in order within one start (a stable sort)."""
+        return self.take(np.lexsort((self.leg, self.start)))
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError("a move table is immutable")
+
+    def __len__(self) -> int:
+        return int(self.leg.size)
+
+    @overload
+    def __getitem__(self, index: int) -> IndexerMove: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> MoveTable: ...
+
+    def __getitem__(self, index: int | slice) -> IndexerMove | MoveTable:
+        if isinstance(index, slice):
+            return self.take(index)
+        preset = bool(self.preset[index])
+        return IndexerMove(
+            int(self.leg[index]),
+            "MN" if preset else "MC",
+            float(self.start[index]),
+            float(self.accel[index]),
+            float(self.velocity[index]),
+            int(self.direction[index]),
+            int(self.steps[index]) if preset else None,
+        )
+
+    def __iter__(self) -> Iterator[IndexerMove]:
+        preset = self.preset.tolist()
+        modes = ["MN" if p else "MC" for p in preset]
+        steps = [d if p else None for d, p in zip(self.steps.tolist(), preset, strict=True)]
+        columns = (self.start, self.accel, self.velocity, self.direction)
+        return map(IndexerMove, self.leg.tolist(), modes, *(c.tolist() for c in columns), steps)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, MoveTable):
+            return NotImplemented
+        return all(map(np.array_equal, _columns(self), _columns(other)))
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"MoveTable({len(self)} moves)"
+
+    def __reduce__(self) -> tuple[type[MoveTable], tuple[Any, ...]]:
+        return MoveTable, _columns(self)
+
+
+def _columns(table: MoveTable) -> tuple[NDArray[Any], ...]:
+    """A table's columns in its constructor's order."""
+    return (
+        table.leg,
+        table.preset,
+        table.start,
+        table.accel,
+        table.velocity,
+        table.direction,
+        table.steps,
+    )
+
+
 @dataclass(frozen=True)
 class PlanSummary:
     """Figures shown before anything moves. Lengths in the geometry unit, speeds per second."""
@@ -204,19 +342,21 @@ class Plan:
     path: dict[str, Any]
     indexer: IndexerConfig
     start_lengths: tuple[float, ...]
-    moves: tuple[IndexerMove, ...]
+    moves: MoveTable
     commands: CommandStream
     final_steps: tuple[int, ...]
     summary: PlanSummary
     path_start: float = 0.0
-    _legs: tuple[tuple[IndexerMove, ...], ...] = field(init=False, repr=False, compare=False)
+    _legs: tuple[MoveTable, ...] = field(init=False, repr=False, compare=False)
     _tracks: tuple[LegTrack, ...] | None = field(
         init=False, repr=False, compare=False, default=None
     )
 
     def __post_init__(self) -> None:
+        moves = MoveTable.of(self.moves)
+        object.__setattr__(self, "moves", moves)
         object.__setattr__(self, "commands", CommandStream.of(self.commands))
-        object.__setattr__(self, "_legs", moves_by_leg(self.moves))
+        object.__setattr__(self, "_legs", tuple(moves.of_leg(leg) for leg in range(1, 7)))
 
     @property
     def tracks(self) -> tuple[LegTrack, ...]:
@@ -240,7 +380,7 @@ class Plan:
     def duration(self) -> float:
         return self.summary.duration_s
 
-    def leg_moves(self, leg: int) -> tuple[IndexerMove, ...]:
+    def leg_moves(self, leg: int) -> MoveTable:
         return self._legs[leg - 1]
 
     def leg_track(self, leg: int) -> LegTrack:
@@ -273,14 +413,6 @@ class Plan:
         return out
 
 
-def moves_by_leg(moves: Sequence[IndexerMove]) -> tuple[tuple[IndexerMove, ...], ...]:
-    """Legs 1–6's moves, each leg's in the order they come in ``moves``."""
-    legs: tuple[list[IndexerMove], ...] = ([], [], [], [], [], [])
-    for move in moves:
-        legs[move.leg - 1].append(move)
-    return tuple(map(tuple, legs))
-
-
 @dataclass(frozen=True)
 class LegTrack:
     """One leg's motion as constant-acceleration pieces (SPEC §6), in steps and seconds.
@@ -308,22 +440,22 @@ class LegTrack:
         has at its start to its own signed velocity. Within a move, later moves take over at
         their start time.
         """
+        moves_table = MoveTable.of(moves)
         rows: list[tuple[float, float, float, float]] = []
         spr = float(steps_per_rev)
         base = speed = anchor = 0.0  # anchor: whole steps where the motion from rest began
-        head = 0
-        while head < len(moves) and moves[head].mode == "MC":
-            head += 1
+        count = len(moves_table)
+        head = int(np.argmax(moves_table.preset)) if moves_table.preset.any() else count
         fast = None
         if head:
-            following = moves[head].start if head < len(moves) else None
-            run = _continuous_run(moves[:head], following, spr)
+            following = float(moves_table.start[head]) if head < count else None
+            run = _continuous_run(moves_table[:head], following, spr)
             if run is None:
                 head = 0
             else:
                 fast, base, speed, anchor = run
-        starts = [m.start for m in moves[1:]] + ([math.inf] if moves else [])
-        for move, end in zip(moves[head:], starts[head:], strict=True):
+        ends = moves_table.start[head + 1 :].tolist() + ([math.inf] if head < count else [])
+        for move, end in zip(moves_table[head:], ends, strict=True):
             if move.mode == "MN":
                 # PresetProfile's trapezoid (triangle when V is not reached), in steps.
                 steps = move.steps or 0
@@ -406,7 +538,7 @@ class LegTrack:
 
 
 def _continuous_run(
-    moves: Sequence[IndexerMove], following: float | None, spr: float
+    moves: MoveTable, following: float | None, spr: float
 ) -> tuple[FloatArray, float, float, float] | None:
     """The pieces of a leading run of MC moves (from rest at 0), vectorised.
 
@@ -417,10 +549,9 @@ def _continuous_run(
     speed, anchor), or None when a ramp is cut short by the next G (the loop handles that).
     """
     n = len(moves)
-    _, _, starts, accels, velocities, directions, _ = zip(*moves, strict=True)
-    start = np.array(starts, dtype=float)
-    target = np.array(directions, dtype=float) * np.array(velocities, dtype=float) * spr
-    accel = np.array(accels, dtype=float) * spr
+    start = moves.start
+    target = moves.direction * moves.velocity * spr
+    accel = moves.accel * spr
     end = np.append(start[1:], math.inf if following is None else following)
     speed = np.concatenate([[0.0], target[:-1]])
     change = target - speed

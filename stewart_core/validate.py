@@ -31,7 +31,7 @@ from .indexer import DISTANCE_LIMIT
 from .kinematics import check_limits
 from .line import LineModel
 from .motion import PresetProfile, whole_steps
-from .plan import IndexerMove, Plan
+from .plan import IndexerMove, MoveTable, Plan
 from .simulate import MIN_RATE_HZ, Simulation, simulate
 
 FloatArray = NDArray[np.float64]
@@ -63,56 +63,10 @@ def _on_grid(value: float, decimals: int) -> bool:
     return bool(abs(scaled - round(scaled)) < 1e-6)
 
 
-@dataclass(frozen=True)
-class MoveTable:
-    """Every move of a plan as arrays (M,), in the plan's move order, for vectorised checks."""
-
-    leg: NDArray[np.int64]
-    preset: NDArray[np.bool_]
-    start: FloatArray
-    accel: FloatArray
-    velocity: FloatArray
-    direction: FloatArray
-    steps: FloatArray
-
-    @classmethod
-    def of(cls, moves: tuple[IndexerMove, ...]) -> MoveTable:
-        if not moves:
-            moves = (IndexerMove(1, "MN", 0.0, 1.0, 1.0, 1, 0),)
-        # Columns by transposing the named tuples: one pass in C, not one per field.
-        n = len(moves)
-        leg, mode, start, accel, velocity, direction, steps = zip(*moves, strict=True)
-        return cls(
-            np.fromiter(leg, np.int64, n),
-            np.fromiter(map("MN".__eq__, mode), bool, n),
-            np.fromiter(start, float, n),
-            np.fromiter(accel, float, n),
-            np.fromiter(velocity, float, n),
-            np.fromiter(direction, float, n),
-            np.fromiter((d or 0 for d in steps), float, n),  # MC moves have None
-        )
-
-    def of_leg(self, leg: int) -> MoveTable:
-        """The rows of one leg, in the same order."""
-        rows = self.leg == leg
-        return MoveTable(
-            self.leg[rows],
-            self.preset[rows],
-            self.start[rows],
-            self.accel[rows],
-            self.velocity[rows],
-            self.direction[rows],
-            self.steps[rows],
-        )
-
-
-def check_commands(plan: Plan, unit: str = "in", table: MoveTable | None = None) -> None:
-    """Values every move sends: on the grid, in the indexer's ranges, within the limits.
-
-    ``table``: the plan's moves as a :class:`MoveTable`, when the caller has it already.
-    """
+def check_commands(plan: Plan, unit: str = "in") -> None:
+    """Values every move sends: on the grid, in the indexer's ranges, within the limits."""
     ix = plan.indexer
-    table = table or MoveTable.of(plan.moves)
+    table = plan.moves
     scale = 10.0**ix.decimals
     suspect = np.zeros(table.start.shape, dtype=bool)
     for values, (low, high), stop_ok in (
@@ -211,37 +165,34 @@ def _accelerates(plan: Plan, move: IndexerMove) -> bool:
     return bool(np.any(track.accel[max(k - 1, 0) : k + 2] != 0.0))
 
 
-def check_sequence(plan: Plan, table: MoveTable | None = None) -> None:
+def check_sequence(plan: Plan) -> None:
     """Moves in an order the indexers can run: rest before MN, ramps done, no reversal in motion.
 
     Vectorised per leg: the leg's speed just before each G, and when the indexer's buffer
-    moves on after it (a preset move's end, a continuous ramp's end). ``table`` as in
-    :func:`check_commands`.
+    moves on after it (a preset move's end, a continuous ramp's end).
     """
     spr = plan.indexer.steps_per_rev
-    every = table or MoveTable.of(plan.moves)
     for leg in range(1, 7):
         moves = plan.leg_moves(leg)
         track = plan.leg_track(leg)
         if moves:
-            table = every.of_leg(leg)
-            v = track.evaluate(table.start - 1e-12)[1] / spr
+            v = track.evaluate(moves.start - 1e-12)[1] / spr
             moving = np.abs(v) > 1e-9
-            bad = table.preset & moving
-            bad |= ~table.preset & (table.velocity > 0) & moving & (v * table.direction < 0)
-            d = np.abs(table.steps) / spr
-            peak = np.minimum(table.velocity, np.sqrt(table.accel * d))
+            bad = moves.preset & moving
+            bad |= ~moves.preset & (moves.velocity > 0) & moving & (v * moves.direction < 0)
+            d = np.abs(moves.steps) / spr
+            peak = np.minimum(moves.velocity, np.sqrt(moves.accel * d))
             safe_peak = np.where(peak > 0, peak, 1.0)
-            preset_time = np.where(peak > 0, peak / table.accel + d / safe_peak, 0.0)
-            ramp_time = np.abs(table.direction * table.velocity - v) / table.accel
-            busy = table.start + np.where(table.preset, preset_time, ramp_time)
-            bad[:-1] |= table.start[1:] < busy[:-1] - TIME_EPS
+            preset_time = np.where(peak > 0, peak / moves.accel + d / safe_peak, 0.0)
+            ramp_time = np.abs(moves.direction * moves.velocity - v) / moves.accel
+            busy = moves.start + np.where(moves.preset, preset_time, ramp_time)
+            bad[:-1] |= moves.start[1:] < busy[:-1] - TIME_EPS
             for index in np.nonzero(bad)[0]:
                 _check_step(moves, int(index), float(v[index]), spr)
         _check_end(plan, leg)
 
 
-def _check_step(moves: tuple[IndexerMove, ...], index: int, v: float, spr: int) -> None:
+def _check_step(moves: MoveTable, index: int, v: float, spr: int) -> None:
     """The scalar form of :func:`check_sequence` for one move: raises with the reason."""
     move = moves[index]
     leg, t = move.leg, move.start
@@ -446,9 +397,8 @@ def validate(
     rate = (simulation.times.size - 1) / span if span > 0 else math.inf
     if rate < min(rate_hz, MIN_RATE_HZ) - 1e-6:
         raise ValueError(f"the simulation samples at {rate:.1f} Hz; validation needs ≥ 100 Hz")
-    table = MoveTable.of(plan.moves)
-    check_commands(plan, geometry.unit, table)
-    check_sequence(plan, table)
+    check_commands(plan, geometry.unit)
+    check_sequence(plan)
     slack = check_line(plan, line)
     check_motion(plan, geometry, simulation)
     return ValidationReport(

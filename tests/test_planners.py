@@ -21,9 +21,9 @@ from stewart_core.indexer import IndexerConfig
 from stewart_core.line import LineModel
 from stewart_core.motion import PresetProfile, whole_steps
 from stewart_core.paths import CirclePath, GripperPath, LinePath, PolylinePath, payload_poses
-from stewart_core.plan import IndexerMove, Plan
+from stewart_core.plan import IndexerMove, MoveTable, Plan
 from stewart_core.planners import PLANNERS, load_planner, make_plan, parse_params
-from stewart_core.planners.base import leg_targets
+from stewart_core.planners.base import LEGS, CommandStyle, StreamBuilder, leg_targets
 from stewart_core.planners.gross import sections
 from stewart_core.validate import validate
 
@@ -409,7 +409,7 @@ def test_zero_length_path_makes_an_empty_plan() -> None:
     path = LinePath(start=(1, 1), end=(1, 1), duration_s=2.0)
     for name in ("straight_line", "gross"):
         plan = make_plan(path, GEOMETRY, INDEXER, name)
-        assert plan.moves == () and plan.final_steps == (0,) * 6
+        assert len(plan.moves) == 0 and plan.final_steps == (0,) * 6
         validate(plan, GEOMETRY)
 
 
@@ -431,3 +431,104 @@ def test_first_setups_go_before_the_first_g() -> None:
     # The path starts when the first G's delimiter has reached the chain.
     assert plan.path_start == pytest.approx(plan.commands[first_g].due + 2 * 10 / 38400)
     assert plan.leg_steps([plan.path_start])[0] == pytest.approx(np.zeros(6))
+
+
+# -- the bulk continuous-mode stream and the move table ------------------------------------------
+
+segment_rows = st.lists(
+    st.tuples(
+        st.floats(0.004, 0.2),  # time since the previous G: some rows crowd the line
+        st.lists(
+            st.tuples(
+                st.sampled_from([0.5, 2.0, 12.25]),  # A
+                st.sampled_from([0.0, 0.5, 3.75]),  # V (0: a stop)
+                st.sampled_from([1, -1]),  # direction
+            ),
+            min_size=6,
+            max_size=6,
+        ),
+    ),
+    min_size=1,
+    max_size=12,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    rows=segment_rows,
+    shortest=st.booleans(),
+    only_changed=st.booleans(),
+    preset_first=st.booleans(),
+    baud=st.sampled_from([9600, 115200]),
+)
+def test_bulk_continuous_segments_match_one_segment_at_a_time(
+    rows: list[tuple[float, list[tuple[float, float, int]]]],
+    shortest: bool,
+    only_changed: bool,
+    preset_first: bool,
+    baud: int,
+) -> None:
+    """continuous_segments writes what prepare() per leg and go() per row would: the same
+    commands (text, due, after), moves, unit state and late Gs; send times to rounding."""
+    style = CommandStyle(shortest=shortest, only_changed=only_changed)
+    line = LineModel(baud)
+    at = list(np.cumsum([gap for gap, _ in rows]))
+    accel, velocity, direction = (
+        np.array([[leg[k] for leg in legs] for _, legs in rows]) for k in range(3)
+    )
+    builders = []
+    for bulk in (False, True):
+        builder = StreamBuilder(INDEXER, line, style)
+        if preset_first:
+            # Normal-mode moves first: the switch to MC, and a direction nobody has set.
+            for leg in LEGS:
+                builder.prepare(leg, "MN", 10.0, 1.0, steps=100 * leg - 250)
+            builder.go(LEGS, 0.0, strict=False)
+        if bulk:
+            builder.continuous_segments(at, accel, velocity, direction)
+        else:
+            for j, t in enumerate(at):
+                for leg in LEGS:
+                    c = leg - 1
+                    builder.prepare(
+                        leg, "MC", accel[j, c], velocity[j, c], direction=int(direction[j, c])
+                    )
+                builder.go(LEGS, t, strict=True)
+        builders.append(builder)
+    one, many = (b.finish() for b in builders)
+    assert many.commands == one.commands
+    assert many.moves == one.moves
+    assert list(many.moves) == list(one.moves)
+    np.testing.assert_allclose(many.sent, one.sent, rtol=0, atol=1e-12)
+    assert len(many.late) == len(one.late)
+    assert builders[1].units == builders[0].units
+    assert builders[1].cursor == pytest.approx(builders[0].cursor, abs=1e-12)
+    for leg in LEGS:
+        assert builders[1].current_move(leg) == builders[0].current_move(leg)
+
+
+def test_move_table_reads_as_the_moves_it_holds() -> None:
+    moves = [
+        IndexerMove(2, "MC", 0.5, 1.25, 3.0, -1),
+        IndexerMove(1, "MN", 0.5, 10.0, 2.0, 1, 120),
+        IndexerMove(1, "MC", 0.25, 2.5, 0.0, 1),
+        IndexerMove(3, "MN", 1.0, 10.0, 2.0, -1, -7),
+    ]
+    table = MoveTable.of(moves)
+    assert MoveTable.of(table) is table
+    assert list(table) == moves and [table[k] for k in range(4)] == moves
+    assert all(
+        type(v) is type(w)
+        for m, n in zip(table, moves, strict=True)
+        for v, w in zip(m, n, strict=True)
+    )
+    assert list(table[1:3]) == moves[1:3]
+    assert list(table.of_leg(1)) == [moves[1], moves[2]]
+    assert list(table.in_start_order()) == sorted(moves, key=lambda m: (m.start, m.leg))
+    assert list(MoveTable.concatenate([table[:1], table[1:]])) == moves
+    assert pickle.loads(pickle.dumps(table)) == table
+    assert len(MoveTable.of([])) == 0 and list(MoveTable.of([])) == []
+    with pytest.raises(AttributeError):
+        table.start = table.accel  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        table.start[0] = 9.0

@@ -25,6 +25,7 @@ target in whole steps.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -43,9 +44,10 @@ from .base import (
     StreamBuilder,
     assemble,
     bounded,
+    grid_floor,
     leg_targets,
 )
-from .continuous import LegState, advance, land
+from .continuous import LegState, continuous_step, land
 
 NAME = "arbitrary"
 
@@ -99,6 +101,78 @@ def reversals(points: NDArray[np.float64]) -> NDArray[np.bool_]:
     return stop
 
 
+class _LegRun:
+    """One leg through Algorithm 3's segments: its exact state and the (A, V, direction) it is
+    sent per segment, on the indexer's grid.
+
+    The legs share only the travel times, and those depart from the nominal one only at a
+    look-ahead; so each leg runs on its own, in plain floats, from one look-ahead to the next.
+    """
+
+    def __init__(self, targets: list[float], stops: list[bool], indexer: IndexerConfig) -> None:
+        self.targets, self.stops = targets, stops
+        self.position = self.speed = self.anchor = 0.0
+        self.accel: list[float] = []
+        self.velocity: list[float] = []
+        self.direction: list[int] = []
+        self._spr = indexer.steps_per_rev
+        self._decimals = indexer.decimals
+        self._max_accel = indexer.max_acceleration * indexer.steps_per_rev
+        # The largest A on the grid within the limit, the one a ramp at the limit is sent.
+        self._accel_limit = grid_floor(indexer, indexer.max_acceleration)
+
+    def rest_time(self, j: int) -> float | None:
+        """t' = 2Δ/v₀ (step 5) if the leg must stop at the end of segment j while moving on."""
+        wanted = self.targets[j + 1] - self.position
+        if self.stops[j] and self.speed * wanted > 0:
+            return 2.0 * abs(wanted / self.speed)
+        return None
+
+    def run(self, begin: int, end: int, durations: list[float], rho: float) -> None:
+        """Segments ``begin`` to ``end`` − 1, each aiming at the absolute target from the exact
+        (quantized) state the previous one left (step 4; the rounding carries over)."""
+        spr, max_accel = self._spr, self._max_accel
+        scale = 10.0**self._decimals
+        to_grid = scale / spr  # steps/s (or steps/s²) → grid units of V (or A)
+        accel_limit = self._accel_limit
+        targets, stops = self.targets, self.stops
+        position, v0, anchor = self.position, self.speed, self.anchor
+        accel_out, velocity_out = self.accel.append, self.velocity.append
+        direction_out = self.direction.append
+        for j in range(begin, end):
+            duration = durations[j]
+            ramp_time = rho * duration
+            w = targets[j + 1] - position
+            if stops[j]:
+                v1 = 0.0
+                if v0 * w > 0:
+                    accel = max(v0 * v0 / (2.0 * abs(w)), abs(v0) / duration)
+                else:
+                    accel = abs(v0) / ramp_time
+            else:
+                v1, accel = ramp_and_hold(w, v0, duration, rho, max_accel)
+                if v0 != 0 and v1 * v0 < 0:
+                    # A moving leg cannot reverse (PROTOCOL: H waits for rest): stop instead.
+                    v1, accel = 0.0, min(abs(v0) / ramp_time, max_accel)
+            velocity = round(abs(v1) * to_grid) / scale  # k / 100: exactly what round() gives
+            direction = 1 if v1 > 0 else -1 if v1 < 0 else (1 if v0 >= 0 else -1)
+            # A for the quantized V, rounded up: the ramp ends no later than the exact one.
+            ramp = abs(v1 - v0) / accel if accel > 0 else 0.0
+            change = abs(direction * velocity * spr - v0)
+            wanted_accel = (change / ramp if ramp > 0 else accel) * to_grid
+            accel_q = max(math.ceil(wanted_accel - 1e-9), 1) / scale
+            if accel <= max_accel + 1e-9:
+                # Within the limit before rounding: stay there (the ramp lasts a little longer).
+                accel_q = min(accel_q, accel_limit)
+            accel_out(accel_q)
+            velocity_out(velocity)
+            direction_out(direction)
+            position, v0, anchor = continuous_step(
+                position, v0, anchor, direction * velocity * spr, accel_q * spr, duration
+            )
+        self.position, self.speed, self.anchor = position, v0, anchor
+
+
 def plan(
     path: GripperPath,
     geometry: PlatformGeometry,
@@ -116,68 +190,38 @@ def plan(
     points = targets.steps.copy()
     final = targets.final_steps
     points[-1] = final
-    # Python lists: the segment loop reads them one number at a time.
-    stops: list[list[bool]] = reversals(points).tolist()
-    rows: list[list[float]] = points.tolist()
-    spr = indexer.steps_per_rev
-    max_accel = indexer.max_acceleration * spr
-    builder = StreamBuilder(indexer, line, CommandStyle())
-    states = {leg: LegState() for leg in LEGS}
-    leg_states = [states[leg] for leg in LEGS]  # the same objects, in leg order
-    decimals = indexer.decimals
-    scale = 10.0**decimals
-    to_grid = scale / spr  # steps/s (or steps/s²) → grid units of V (or A)
-    accel_limit = indexer.max_acceleration
+    stops = reversals(points)
+    runs = [_LegRun(points[:, leg].tolist(), stops[:, leg].tolist(), indexer) for leg in range(6)]
     nominal = path.duration / n
+    durations = [nominal] * n
     low, high = LOOKAHEAD_RANGE
-    clock = 0.0
-    override: tuple[float, int] | None = None
-    for j in range(n):
-        duration = nominal
-        if override is not None:
-            duration, left = override
-            override = (duration, left - 1) if left > 1 else None
-        stop_row = stops[j]
-        wanted = [t - s.position for t, s in zip(rows[j + 1], leg_states, strict=True)]
-        # Look-ahead (step 5): the stopping legs' t' = 2Δ/v₀ sets this and the next segment.
-        rests = [
-            2.0 * abs(w / s.speed)
-            for w, s, stop in zip(wanted, leg_states, stop_row, strict=True)
-            if stop and s.speed * w > 0
-        ]
-        if rests and override is None:
+    done = 0
+    # Look-ahead (step 5): where a leg stops, the stopping legs' t' = 2Δ/v₀ sets the travel
+    # time of this segment and the next (unless the next sets its own).
+    for j in np.flatnonzero(stops.any(axis=1)).tolist():
+        for run in runs:
+            run.run(done, j, durations, rho)
+        done = j
+        rests = [t for t in (run.rest_time(j) for run in runs) if t is not None]
+        if rests:
             longest = FINAL_STOP_MAX if j == n - 1 else high
             duration = min(max(max(rests), low * nominal), longest * nominal)
-            override = (duration, 1)
-        ramp_time = rho * duration
-        values: list[tuple[float, float, int]] = []
-        for state, w, stop in zip(leg_states, wanted, stop_row, strict=True):
-            v0 = state.speed
-            if stop:
-                v1 = 0.0
-                if v0 * w > 0:
-                    accel = max(v0 * v0 / (2.0 * abs(w)), abs(v0) / duration)
-                else:
-                    accel = abs(v0) / ramp_time
-            else:
-                v1, accel = ramp_and_hold(w, v0, duration, rho, max_accel)
-                if v0 != 0 and v1 * v0 < 0:
-                    # A moving leg cannot reverse (PROTOCOL: H waits for rest): stop instead.
-                    v1, accel = 0.0, min(abs(v0) / ramp_time, max_accel)
-            velocity = round(round(abs(v1) * to_grid) / scale, decimals)
-            direction = 1 if v1 > 0 else -1 if v1 < 0 else (1 if v0 >= 0 else -1)
-            # A for the quantized V, rounded up: the ramp ends no later than the exact one.
-            ramp = abs(v1 - v0) / accel if accel > 0 else 0.0
-            change = abs(direction * velocity * spr - v0)
-            wanted_accel = (change / ramp if ramp > 0 else accel) * to_grid
-            accel_q = max(math.ceil(wanted_accel - 1e-9), 1) / scale
-            if accel <= max_accel + 1e-9:
-                # Within the limit before rounding: stay there (the ramp lasts a little longer).
-                accel_q = min(accel_q, accel_limit)
-            values.append((accel_q, velocity, direction))
-        moves = builder.continuous_segment(values, clock)
-        for state, move in zip(leg_states, moves, strict=True):
-            advance(state, move.direction * move.velocity * spr, move.accel * spr, duration)
-        clock += duration
-    land(builder, states, final, clock, indexer)
+            durations[j] = duration
+            if j + 1 < n:
+                durations[j + 1] = duration
+    for run in runs:
+        run.run(done, n, durations, rho)
+    clock = list(itertools.accumulate(durations, initial=0.0))
+    builder = StreamBuilder(indexer, line, CommandStyle())
+    builder.continuous_segments(
+        clock[:-1],
+        np.array([run.accel for run in runs]).T,
+        np.array([run.velocity for run in runs]).T,
+        np.array([run.direction for run in runs]).T,
+    )
+    states = {
+        leg: LegState(run.position, run.speed, run.anchor)
+        for leg, run in zip(LEGS, runs, strict=True)
+    }
+    land(builder, states, final, clock[-1], indexer)
     return assemble(NAME, params, path, indexer, line, targets, builder.finish(), n)

@@ -12,7 +12,6 @@ the simulation replays cannot disagree.
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, ClassVar, Self
@@ -32,9 +31,9 @@ from ..plan import (
     IndexerMove,
     LegTrack,
     Mode,
+    MoveTable,
     Plan,
     PlanSummary,
-    moves_by_leg,
 )
 
 FloatArray = NDArray[np.float64]
@@ -163,7 +162,7 @@ class _Unit:
 class Stream:
     """A finished stream: moves, commands, the send start of each command, path offset."""
 
-    moves: tuple[IndexerMove, ...]
+    moves: MoveTable
     commands: CommandStream
     sent: FloatArray
     path_start: float
@@ -201,6 +200,8 @@ class StreamBuilder:
         self._sent_at: list[float] = []
         self._due: list[float] = []
         self._is_go: list[bool] = []
+        # Moves in stream order: tables of the ones written so far, then the latest singly.
+        self._move_tables: list[MoveTable] = []
         self._moves: list[IndexerMove] = []
         self._current: dict[int, IndexerMove] = {}
         self._late: list[tuple[float, float]] = []
@@ -379,62 +380,133 @@ class StreamBuilder:
                     unit.direction = None
         return starts
 
-    def continuous_segment(
-        self, values: Sequence[tuple[float, float, int]], at: float
-    ) -> list[IndexerMove]:
-        """One continuous-mode segment for all six legs: set-ups, then a broadcast G at ``at``.
+    def continuous_segments(
+        self,
+        at: Sequence[float],
+        accel: FloatArray,
+        velocity: FloatArray,
+        direction: NDArray[np.int64],
+    ) -> None:
+        """Continuous-mode segments for all six legs: row j's set-ups, then a G at ``at[j]``.
 
-        ``values``: per leg 1–6, (A, V, direction) on the indexer's grid (as ``k / 100``). The
-        same stream and moves as :meth:`prepare` for each leg followed by ``go(LEGS, at)`` —
-        without the queue, for the planners' segment loops, which call it thousands of times.
+        ``accel``, ``velocity``, ``direction``: (n, 6), columns legs 1–6, A and V on the
+        indexer's grid, direction ±1. The same stream and moves as :meth:`prepare` for each
+        leg and ``go(LEGS, at[j])`` for each row, written as columns: Algorithm 3 has
+        thousands of segments and over 100,000 commands.
         """
-        if self.offset is None or any(self._queue.values()):
-            for leg, (accel, velocity, direction) in zip(LEGS, values, strict=True):
-                self.prepare(leg, "MC", accel, velocity, direction=direction, hint=at)
-            self.go(LEGS, at, strict=True)
-            return [self._current[leg] for leg in LEGS]
-        per_char = self._per_char
-        cursor = self.cursor
-        text_out, after_out, sent_out = self._text, self._after, self._sent_at
-        due_out, go_out = self._due, self._is_go
-        first = len(text_out)
-        units = self.units
-        for leg, (accel, velocity, direction) in zip(LEGS, values, strict=True):
-            unit = units[leg]
-            after = unit.last_go_due
-            texts = self._texts(unit, leg, "MC", accel, velocity, direction)
-            text_out.extend(texts)
-            after_out.extend([after] * len(texts))
-            for text in texts:
-                start = cursor if cursor > after else after
-                sent_out.append(start)
-                cursor = start + (len(text) + 1) * per_char
-        wire = 2 * self.line.char_time
-        due = float(at + self.offset - wire)
-        if cursor > due + 1e-9:
-            self._late.append((due, cursor - due))
-        count = len(text_out) - first
-        due_out.extend([due] * count)
-        go_out.extend([False] * count)
-        text_out.append("G")
-        after_out.append(due)
-        sent_out.append(due)
-        due_out.append(due)
-        go_out.append(True)
-        self.cursor = max(cursor, due) + 2 * per_char
+        times = list(at)
+        if times and (self.offset is None or any(self._queue.values())):
+            # The first G sets the plan's time offset: it takes the general path.
+            for leg in LEGS:
+                self.prepare(
+                    leg,
+                    "MC",
+                    float(accel[0, leg - 1]),
+                    float(velocity[0, leg - 1]),
+                    direction=int(direction[0, leg - 1]),
+                    hint=times[0],
+                )
+            self.go(LEGS, times[0], strict=True)
+            times, accel, velocity, direction = times[1:], accel[1:], velocity[1:], direction[1:]
+        if not times or self.offset is None:
+            return
+        n = len(times)
+        go_text = command(None, "G")
+        wire = self.line.wire_time(len(go_text) + 1)
+        due = np.asarray(times, dtype=float) + self.offset - wire
         start = due + wire
-        moves = []
-        current = self._current
-        for leg in LEGS:
-            unit = units[leg]
-            unit.last_go_due = due
-            move = IndexerMove(
-                leg, "MC", start, unit.accel or 0.0, unit.velocity or 0.0, unit.direction or 1
+        # Per row: each leg's slots for MC, H, A and V, then the G; a mask says which are sent.
+        width = 4 * len(LEGS) + 1
+        texts = np.empty((n, width), dtype=object)
+        sends = np.zeros((n, width), dtype=bool)
+        after = np.empty((n, width))
+        after[0] = 0.0
+        after[1:] = due[:-1, None]  # a set-up waits for the G that uses the values it replaces
+        after[:, -1] = due
+        texts[:, -1] = go_text
+        sends[:, -1] = True
+        every = not self.style.only_changed
+        accel_held = np.empty((n, len(LEGS)))
+        direction_held = np.empty((n, len(LEGS)), dtype=np.int64)
+        for c, leg in enumerate(LEGS):
+            unit = self.units[leg]
+            a, v, d = accel[:, c], velocity[:, c], np.asarray(direction[:, c], dtype=np.int64)
+            slot = 4 * c
+            after[0, slot : slot + 4] = unit.last_go_due
+            if unit.mode != "MC":
+                texts[0, slot] = command(leg, "MC")
+                sends[0, slot] = True
+            # H where a running V's direction is not the one the unit holds (0: none yet).
+            moving = v > 0
+            last = np.maximum.accumulate(np.where(moving, np.arange(n), -1))
+            held = np.where(last >= 0, d[np.maximum(last, 0)], unit.direction or 0)
+            turning = moving & (np.concatenate([[unit.direction or 0], held[:-1]]) != d)
+            texts[:, slot + 1] = np.where(d > 0, command(leg, "H", "+"), command(leg, "H", "-"))
+            sends[:, slot + 1] = turning
+            previous = np.concatenate(
+                [[np.nan if unit.velocity is None else unit.velocity], v[:-1]]
             )
-            moves.append(move)
-            current[leg] = move
-        self._moves.extend(moves)
-        return moves
+            changed = v != previous
+            if every:
+                sends_a, held_a = np.ones(n, dtype=bool), a
+            else:
+                sends_a, held_a = _accel_sends(unit.accel, a, turning | changed)
+            texts[:, slot + 2] = self._value_texts(leg, "A", a)
+            sends[:, slot + 2] = sends_a
+            texts[:, slot + 3] = self._value_texts(leg, "V", v)
+            sends[:, slot + 3] = changed | every
+            accel_held[:, c] = held_a
+            direction_held[:, c] = np.where(held != 0, held, 1)
+            unit.mode = "MC"
+            unit.accel, unit.velocity = float(held_a[-1]), float(v[-1])
+            unit.direction = int(held[-1]) or unit.direction
+            unit.last_go_due = float(due[-1])
+            self._current[leg] = IndexerMove(
+                leg, "MC", float(start[-1]), unit.accel, unit.velocity, int(direction_held[-1, c])
+            )
+        # The moves row by row, legs 1–6 in each: the order go() records them in.
+        self._move_tables += [
+            MoveTable.of(self._moves),
+            MoveTable(
+                np.tile(LEGS, n),
+                np.zeros(n * len(LEGS), dtype=bool),
+                np.repeat(start, len(LEGS)),
+                accel_held.ravel(),
+                velocity.ravel(),
+                direction_held.ravel(),
+                np.zeros(n * len(LEGS), dtype=np.int64),
+            ),
+        ]
+        self._moves = []
+        mask = sends.ravel()
+        text = texts.ravel()[mask].tolist()
+        after_sent = after.ravel()[mask]
+        go = np.zeros((n, width), dtype=bool)
+        go[:, -1] = True
+        is_go = go.ravel()[mask]
+        due_sent = np.repeat(due, sends.sum(axis=1))
+        # Each command goes once the line is free and its ``after`` has come: the cursor
+        # c_k = max(c_k−1, after_k) + length_k, solved for all k at once with prefix sums.
+        length = (np.fromiter(map(len, text), np.int64, len(text)) + 1) * self._per_char
+        total = np.cumsum(length)
+        free = total + np.maximum(self.cursor, np.maximum.accumulate(after_sent - (total - length)))
+        before = np.concatenate([[self.cursor], free[:-1]])
+        late = is_go & (before > due_sent + 1e-9)
+        self._late.extend(
+            zip(due_sent[late].tolist(), (before - due_sent)[late].tolist(), strict=True)
+        )
+        self.cursor = float(free[-1])
+        self._text.extend(text)
+        self._after.extend(after_sent.tolist())
+        self._sent_at.extend(np.where(is_go, due_sent, free - length).tolist())
+        self._due.extend(due_sent.tolist())
+        self._is_go.extend(is_go.tolist())
+
+    def _value_texts(self, leg: int, letter: str, values: FloatArray) -> NDArray[np.object_]:
+        """``1A12.50``-style texts for an array of values, each distinct value formatted once."""
+        unique, index = np.unique(values, return_inverse=True)
+        texts = np.array([f"{leg}{letter}{self._number(float(u))}" for u in unique], dtype=object)
+        return texts[index]
 
     def _move(self, leg: int, unit: _Unit, start: float) -> IndexerMove:
         if unit.mode is None or unit.accel is None or unit.velocity is None:
@@ -459,12 +531,30 @@ class StreamBuilder:
         if any(self._queue[leg] for leg in LEGS):
             raise ValueError("set-up commands queued with no G to use them")
         return Stream(
-            moves=tuple(self._moves),
+            moves=MoveTable.concatenate([*self._move_tables, MoveTable.of(self._moves)]),
             commands=CommandStream(self._due, self._text, self._is_go, self._after),
             sent=np.array(self._sent_at),
             path_start=self.offset or 0.0,
             late=tuple(self._late),
         )
+
+
+def _accel_sends(
+    held: float | None, accel: FloatArray, ramps: NDArray[np.bool_]
+) -> tuple[NDArray[np.bool_], FloatArray]:
+    """Which A values an ``only_changed`` stream sends, and the A the unit holds after each.
+
+    As :meth:`StreamBuilder._texts`: an A goes when the unit has none yet, or when it differs
+    from the one held and the G ramps (an MC G that keeps its V and direction does not).
+    """
+    sends, holds = [], []
+    for value, ramp in zip(accel.tolist(), ramps.tolist(), strict=True):
+        send = held is None or (held != value and ramp)
+        if send:
+            held = value
+        sends.append(send)
+        holds.append(held)
+    return np.array(sends, dtype=bool), np.array(holds, dtype=float)
 
 
 # -- quantized values --------------------------------------------------------------------------
@@ -524,7 +614,7 @@ def assemble(
 ) -> Plan:
     """The Plan of a finished stream, with its summary figures (SPEC §7)."""
     spr = indexer.steps_per_rev
-    tracks = tuple(LegTrack.from_moves(moves, spr) for moves in moves_by_leg(stream.moves))
+    tracks = tuple(LegTrack.from_moves(stream.moves.of_leg(leg), spr) for leg in LEGS)
     step = indexer.step_length
     leg_min, leg_max, peak_speed, peak_accel = [], [], [], []
     end = 0.0
@@ -557,7 +647,7 @@ def assemble(
         path=path.to_dict(),
         indexer=indexer,
         start_lengths=targets.start_lengths,
-        moves=tuple(sorted(stream.moves, key=operator.attrgetter("start", "leg"))),
+        moves=stream.moves.in_start_order(),
         commands=stream.commands,
         final_steps=targets.final_steps,
         summary=summary,

@@ -26,28 +26,34 @@ class LegState:
 
 
 def advance(state: LegState, v1: float, accel: float, duration: float) -> None:
-    """Move ``state`` through an MC segment: ramp to ``v1`` at ``accel`` (steps/s²), hold.
+    """Move ``state`` through an MC segment: ramp to ``v1`` at ``accel`` (steps/s²), hold."""
+    state.position, state.speed, state.anchor = continuous_step(
+        state.position, state.speed, state.anchor, v1, accel, duration
+    )
+
+
+def continuous_step(
+    position: float, v0: float, anchor: float, v1: float, accel: float, duration: float
+) -> tuple[float, float, float]:
+    """Position, speed and anchor after an MC segment from ``position`` at speed ``v0``.
 
     The same arithmetic as :class:`~stewart_core.plan.LegTrack`: a finished ramp ends on
     exactly ``v1`` (a stop is an exact 0, not 1e-13, so the next segment may reverse), and a
-    stop leaves the leg on a whole step.
+    stop leaves the leg on a whole step (``anchor``: where its motion from rest began). Plain
+    floats in and out: Algorithm 3 calls it once per leg and segment.
     """
-    v0 = state.speed
     if v0 == 0.0:
-        state.anchor = state.position
+        anchor = position
     tau = abs(v1 - v0) / accel if accel > 0 else 0.0
     a = math.copysign(accel, v1 - v0) if tau > 0 else 0.0
     if tau <= duration + RAMP_EPS:
         tau = min(tau, duration)
-        held = state.position + v0 * tau + 0.5 * a * tau * tau
+        held = position + v0 * tau + 0.5 * a * tau * tau
         if v1 == 0.0:
-            held = state.anchor + float(whole_steps(held - state.anchor))
-            state.anchor = held
-        state.position = held + v1 * (duration - tau)
-        state.speed = v1
-    else:
-        state.position += v0 * duration + 0.5 * a * duration * duration
-        state.speed = v0 + a * duration
+            held = anchor + float(whole_steps(held - anchor))
+            anchor = held
+        return held + v1 * (duration - tau), v1, anchor
+    return position + v0 * duration + 0.5 * a * duration * duration, v0 + a * duration, anchor
 
 
 def landing_steps(position: float, target: int) -> int:
