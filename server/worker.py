@@ -636,8 +636,9 @@ class Worker:
 
     def wait_stop(self, ctx: RunContext) -> None:
         """After S the legs decelerate at their A: wait that long without touching the line."""
-        accel = min((m.accel for m in ctx.plan.moves), default=APPROACH_ACCEL)
-        speed = max((m.velocity for m in ctx.plan.moves), default=APPROACH_VELOCITY)
+        moves = ctx.plan.moves
+        accel = float(moves.accel.min()) if len(moves) else APPROACH_ACCEL
+        speed = float(moves.velocity.max()) if len(moves) else APPROACH_VELOCITY
         time.sleep(self.wall(speed / max(accel, 0.01)))
 
     def approach(self, ctx: RunContext) -> None:
@@ -723,37 +724,40 @@ class Worker:
         self.idle_until(ctx, ctx.t0 + self.wall(plan.duration), spin=False)
         self.collect(ctx, wait=True)
 
-    def _go_legs(self, plan: Plan) -> dict[int, tuple[tuple[IndexerMove, bool], ...]]:
+    @staticmethod
+    def _go_legs(plan: Plan) -> dict[int, tuple[tuple[IndexerMove, bool], ...]]:
         """For each G of the stream: the moves it starts, and whether each starts from rest.
 
         A G from rest starts a new move (W3 counts from zero): every normal-mode move, and a
         continuous-mode move after a stop. A move starts when its G's delimiter reaches the
-        chain: ``nbytes`` characters after the G's ``due``.
+        chain: ``nbytes`` characters after the G's ``due``. Found by binary search on the
+        moves' start times: a long continuous-mode plan has 10,000 Gs and 60,000 moves.
         """
-        char_time = 10.0 / plan.summary.baud
-        starts: list[tuple[IndexerMove, bool]] = []
+        table = plan.moves
+        order = np.argsort(table.start, kind="stable")
+        starts = table.start[order]
+        moves = list(table)
+        from_rest = np.zeros(len(table), dtype=bool)
         for leg in range(1, 7):
-            previous = None
-            for move in plan.leg_moves(leg):
-                from_rest = (
-                    move.mode == "MN"
-                    or previous is None
-                    or previous.mode == "MN"
-                    or previous.velocity == 0.0
-                )
-                stopping = move.mode == "MC" and move.velocity == 0.0
-                starts.append((move, from_rest and not stopping))
-                previous = move
+            rows = np.flatnonzero(table.leg == leg)  # the leg's moves, in plan order
+            preset, velocity = table.preset[rows], table.velocity[rows]
+            after_rest = np.concatenate([[True], preset[:-1] | (velocity[:-1] == 0.0)])
+            stopping = ~preset & (velocity == 0.0)
+            from_rest[rows] = (preset | after_rest) & ~stopping
+        commands = plan.commands
+        gos = np.flatnonzero(commands.go)
+        acts = commands.due[gos] + commands.nbytes[gos] * (10.0 / plan.summary.baud)
+        first = np.searchsorted(starts, acts - 1e-6, side="right")
+        last = np.searchsorted(starts, acts + 1e-6, side="left")
         out: dict[int, tuple[tuple[IndexerMove, bool], ...]] = {}
-        for index, cmd in enumerate(plan.commands):
-            if not cmd.go:
-                continue
-            acts = cmd.due + cmd.nbytes * char_time
-            address = int(cmd.text[0]) if cmd.text[:1].isdigit() else None
+        for index, low, high in zip(gos.tolist(), first.tolist(), last.tolist(), strict=True):
+            text = commands.text[index]
+            address = int(text[0]) if text[:1].isdigit() else None
+            started = (int(k) for k in order[low:high])
             out[index] = tuple(
-                (move, from_rest)
-                for move, from_rest in starts
-                if abs(move.start - acts) < 1e-6 and (address is None or move.leg == address)
+                (moves[k], bool(from_rest[k]))
+                for k in started
+                if address is None or moves[k].leg == address
             )
         return out
 
@@ -889,7 +893,7 @@ class Worker:
         final = self.read_positions()
         off = expected - final
         trim = [0] * 6
-        continuous = any(m.mode == "MC" for m in plan.moves)
+        continuous = bool((~plan.moves.preset).any())
         if off.any() and continuous and np.abs(off).max() <= TRIM_LIMIT_STEPS:
             # Continuous mode lands where its G's timing put it: one normal-mode move per leg
             # takes it to the exact target.

@@ -234,3 +234,40 @@ def test_link_statistics_keep_the_first_misses_in_detail() -> None:
     assert report["deadline_misses"] == MISSES_KEPT + 5
     assert len(report["misses"]) == MISSES_KEPT
     assert report["misses"][0] == {"index": 0, "text": "1A12.5", "late_ms": 0.5}
+
+
+@pytest.mark.parametrize("planner", ["gross", "arbitrary", "adaptive"])
+def test_each_g_is_matched_with_the_moves_it_starts(planner: str) -> None:
+    """The worker's look-up, against its definition: a G starts the moves of the units it
+    addresses whose start is its delimiter's arrival; a move from rest restarts the count."""
+    from server.worker import Worker
+    from stewart_core import PlatformGeometry
+    from stewart_core.cases import CASES
+    from stewart_core.indexer import IndexerConfig
+    from stewart_core.line import LineModel
+    from stewart_core.planners import make_plan
+
+    plan = make_plan(
+        CASES["circle"].path, PlatformGeometry(), IndexerConfig(), planner, line=LineModel(38400)
+    )
+    found = Worker._go_legs(plan)
+    char = 10.0 / plan.summary.baud
+    for index, cmd in enumerate(plan.commands):
+        if not cmd.go:
+            assert index not in found
+            continue
+        acts = cmd.due + cmd.nbytes * char
+        address = int(cmd.text[0]) if cmd.text[0].isdigit() else None
+        expected = {
+            m for m in plan.moves if abs(m.start - acts) < 1e-6 and address in (None, m.leg)
+        }
+        assert {move for move, _ in found[index]} == expected
+    started = {move: from_rest for moves in found.values() for move, from_rest in moves}
+    assert len(started) == len(plan.moves)
+    for leg in range(1, 7):
+        previous = None
+        for move in plan.leg_moves(leg):
+            after_rest = previous is None or previous.mode == "MN" or previous.velocity == 0.0
+            stopping = move.mode == "MC" and move.velocity == 0.0
+            assert started[move] == ((move.mode == "MN" or after_rest) and not stopping)
+            previous = move
