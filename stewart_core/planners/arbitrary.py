@@ -101,7 +101,7 @@ def reversals(points: NDArray[np.float64]) -> NDArray[np.bool_]:
     return stop
 
 
-class _LegRun:
+class _ContinuousLeg:
     """One leg through Algorithm 3's segments: its exact state and the (A, V, direction) it is
     sent per segment, on the indexer's grid.
 
@@ -128,7 +128,7 @@ class _LegRun:
             return 2.0 * abs(wanted / self.speed)
         return None
 
-    def run(self, begin: int, end: int, durations: list[float], rho: float) -> None:
+    def run_segments(self, begin: int, end: int, durations: list[float], rho: float) -> None:
         """Segments ``begin`` to ``end`` − 1, each aiming at the absolute target from the exact
         (quantized) state the previous one left (step 4; the rounding carries over)."""
         spr, max_accel = self._spr, self._max_accel
@@ -191,7 +191,7 @@ def plan(
     final = targets.final_steps
     points[-1] = final
     stops = reversals(points)
-    runs = [_LegRun(points[:, leg].tolist(), stops[:, leg].tolist(), indexer) for leg in range(6)]
+    legs = [_ContinuousLeg(points[:, c].tolist(), stops[:, c].tolist(), indexer) for c in range(6)]
     nominal = path.duration / n
     durations = [nominal] * n
     low, high = LOOKAHEAD_RANGE
@@ -199,29 +199,29 @@ def plan(
     # Look-ahead (step 5): where a leg stops, the stopping legs' t' = 2Δ/v₀ sets the travel
     # time of this segment and the next (unless the next sets its own).
     for j in np.flatnonzero(stops.any(axis=1)).tolist():
-        for run in runs:
-            run.run(done, j, durations, rho)
+        for leg in legs:
+            leg.run_segments(done, j, durations, rho)
         done = j
-        rests = [t for t in (run.rest_time(j) for run in runs) if t is not None]
+        rests = [t for t in (leg.rest_time(j) for leg in legs) if t is not None]
         if rests:
             longest = FINAL_STOP_MAX if j == n - 1 else high
             duration = min(max(max(rests), low * nominal), longest * nominal)
             durations[j] = duration
             if j + 1 < n:
                 durations[j + 1] = duration
-    for run in runs:
-        run.run(done, n, durations, rho)
+    for leg in legs:
+        leg.run_segments(done, n, durations, rho)
     clock = list(itertools.accumulate(durations, initial=0.0))
     builder = StreamBuilder(indexer, line, CommandStyle())
     builder.continuous_segments(
         clock[:-1],
-        np.array([run.accel for run in runs]).T,
-        np.array([run.velocity for run in runs]).T,
-        np.array([run.direction for run in runs]).T,
+        np.array([leg.accel for leg in legs]).T,
+        np.array([leg.velocity for leg in legs]).T,
+        np.array([leg.direction for leg in legs]).T,
     )
     states = {
-        leg: LegState(run.position, run.speed, run.anchor)
-        for leg, run in zip(LEGS, runs, strict=True)
+        address: LegState(leg.position, leg.speed, leg.anchor)
+        for address, leg in zip(LEGS, legs, strict=True)
     }
     land(builder, states, final, clock[-1], indexer)
     return assemble(NAME, params, path, indexer, line, targets, builder.finish(), n)
