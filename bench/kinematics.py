@@ -43,12 +43,19 @@ def workspace_poses(n: int, seed: int = 1) -> np.ndarray:
 
 
 def best_of(repeats: int, fn: Callable[[], object]) -> float:
-    times = []
+    return interleaved_best(repeats, fn)[0]
+
+
+def interleaved_best(repeats: int, *fns: Callable[[], object]) -> list[float]:
+    """The fastest of ``repeats`` runs of each of ``fns``, run in turn: a slow spell of the
+    machine then falls on all of them, not on the one that happened to run during it."""
+    times: list[list[float]] = [[] for _ in fns]
     for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
+        for fn, taken in zip(fns, times, strict=True):
+            start = time.perf_counter()
+            fn()
+            taken.append(time.perf_counter() - start)
+    return [min(taken) for taken in times]
 
 
 def ik_loop(poses: np.ndarray) -> list[list[float]]:
@@ -114,9 +121,12 @@ def main() -> int:
     fk_poses = workspace_poses(n_fk, seed=2)
     lengths = inverse_kinematics(GEOMETRY, fk_poses)
     result = forward_kinematics(GEOMETRY, lengths)
-    fk_s = best_of(3, lambda: forward_kinematics(GEOMETRY, lengths))
     n_fsolve = 300 // scale
-    fsolve_s = best_of(1, lambda: [fsolve_one(lengths[i]) for i in range(n_fsolve)])
+    fk_s, fsolve_s = interleaved_best(
+        5,
+        lambda: forward_kinematics(GEOMETRY, lengths),
+        lambda: [fsolve_one(lengths[i]) for i in range(n_fsolve)],
+    )
     fk_rate = n_fk / fk_s
     fsolve_rate = n_fsolve / fsolve_s
     results["fk_cold"] = {
