@@ -36,6 +36,7 @@ class IndexerConfig:
         decimals: digits after the point that A and V carry (resolution 0.01).
         max_velocity: the configured leg speed limit, rev/s (25 rev/s = 5 in/s).
         max_acceleration: the configured leg acceleration limit, rev/s² (100 = 20 in/s²).
+            Both limits are values a V or A command can carry (multiples of the resolution).
     """
 
     steps_per_rev: int = 25_000
@@ -63,6 +64,14 @@ class IndexerConfig:
         check_bounds(
             "indexer.max_acceleration", self.max_acceleration, above=0.0, maxval=self.accel_range[1]
         )
+        for name in ("max_velocity", "max_acceleration"):
+            # A move at the limit is sent the limit itself: it must be a value A or V can carry.
+            scaled = getattr(self, name) * 10**self.decimals
+            if abs(scaled - round(scaled)) > 1e-6:
+                raise ConfigError(
+                    f"indexer.{name} = {getattr(self, name)!r} must be a multiple of "
+                    f"{self.resolution:g} (A and V carry {self.decimals} decimals)"
+                )
 
     # -- units -------------------------------------------------------------------------------
 

@@ -68,6 +68,11 @@ def test_toml_round_trip_and_errors(tmp_path: Path) -> None:
     path.write_text("[indexer]\nmax_velocity = 60.0\n")
     with pytest.raises(ConfigError, match=re.escape("indexer.max_velocity = 60.0 must be <= 50.0")):
         ConsoleConfig.from_toml(path)
+    path.write_text("[indexer]\nmax_acceleration = 12.345\n")
+    with pytest.raises(
+        ConfigError, match=re.escape("indexer.max_acceleration = 12.345 must be a multiple of 0.01")
+    ):
+        ConsoleConfig.from_toml(path)
     path.write_text("[serial]\nbaud = 9601\n")
     with pytest.raises(ConfigError, match=re.escape("serial.baud")):
         ConsoleConfig.from_toml(path)

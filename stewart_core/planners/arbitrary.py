@@ -44,7 +44,6 @@ from .base import (
     StreamBuilder,
     assemble,
     bounded,
-    grid_floor,
     leg_targets,
 )
 from .continuous import LegState, continuous_step, land
@@ -118,8 +117,7 @@ class _ContinuousLeg:
         self._spr = indexer.steps_per_rev
         self._decimals = indexer.decimals
         self._max_accel = indexer.max_acceleration * indexer.steps_per_rev
-        # The largest A on the grid within the limit, the one a ramp at the limit is sent.
-        self._accel_limit = grid_floor(indexer, indexer.max_acceleration)
+        self._accel_limit = indexer.max_acceleration
 
     def rest_time(self, j: int) -> float | None:
         """t' = 2Δ/v₀ (step 5) if the leg must stop at the end of segment j while moving on."""
