@@ -9,6 +9,9 @@ reports line utilization, G lateness p50/p99/max against the schedule, deadline 
 emergency-stop latency and the actual path's error against the simulated one. The baseline,
 measured in the same run on the same plan and emulator, is a plain sender that sleeps until
 each command is due and writes it whole. Targets: G lateness p99 ≤ 5 ms, no deadline misses.
+
+Last, the worker's look-up before a run of the moves each G starts, on a 10,000-segment plan,
+against a scan of every move per G.
 """
 
 from __future__ import annotations
@@ -31,12 +34,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from server.config import ConsoleConfig
 from server.emulator import EmulatorProcess
-from server.worker import WorkerHandle
+from server.worker import Worker, WorkerHandle
 from stewart_core import PlatformGeometry
 from stewart_core.cases import evaluate, study_case
 from stewart_core.indexer import IndexerConfig
 from stewart_core.line import LineModel
+from stewart_core.paths import CirclePath
 from stewart_core.plan import Plan
+from stewart_core.planners import make_plan
 from stewart_core.simulate import track, tracking_errors
 
 PLANNERS = {9600: {"name": "adaptive"}, 38400: {"name": "arbitrary", "n": 100, "rho": 0.1}}
@@ -189,6 +194,36 @@ def run_rate(baud: int, directory: Path, quick: bool) -> dict[str, Any]:
     }
 
 
+def lookup_benchmark(sampled_gs: int = 50) -> dict[str, Any]:
+    """The worker's look-up, before a run starts, of the moves each G starts, on a
+    10,000-segment plan, against a scan of every move per G (timed on ``sampled_gs`` Gs and
+    scaled to all of them: the scan of the whole plan takes the better part of a minute)."""
+    path = CirclePath(radius=1.6, duration_s=120.0, turns=4.0)
+    line = LineModel(115200)
+    planner = {"name": "arbitrary", "n": 10_000}
+    plan = make_plan(path, PlatformGeometry(), IndexerConfig(), planner, line=line)
+    start = time.perf_counter()
+    found = Worker._go_legs(plan)
+    search_s = time.perf_counter() - start
+    moves = list(plan.moves)
+    char = line.char_time
+    gos = [i for i, c in enumerate(plan.commands) if c.go]
+    start = time.perf_counter()
+    for index in gos[:: max(len(gos) // sampled_gs, 1)][:sampled_gs]:
+        cmd = plan.commands[index]
+        acts = cmd.due + cmd.nbytes * char
+        matched = [m for m in moves if abs(m.start - acts) < 1e-6]
+        assert len(matched) == len(found[index])
+    scan_s = (time.perf_counter() - start) / sampled_gs * len(gos)
+    return {
+        "gs": len(gos),
+        "moves": len(moves),
+        "search_s": search_s,
+        "scan_s_estimated": scan_s,
+        "ratio": scan_s / search_s,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -202,8 +237,9 @@ def main() -> int:
         results = [run_rate(baud, directory, args.quick) for baud in args.baud]
     finally:
         shutil.rmtree(directory, ignore_errors=True)
+    lookup = lookup_benchmark()
     if args.json:
-        print(json.dumps({"rates": results}))
+        print(json.dumps({"rates": results, "go_lookup": lookup}))
         return 0
     for r in results:
         late, base = r["g_late_ms"], r["baseline_g_late_ms"]
@@ -228,6 +264,11 @@ def main() -> int:
             f"       path error avg: simulated {r['simulated_path_error_avg']:.2e} in, "
             f"actual {r['actual_path_error_avg']:.2e} in ({r['actual_samples']} samples)"
         )
+    print(
+        f"before a run, each G's moves ({lookup['gs']} Gs, {lookup['moves']} moves): "
+        f"{lookup['search_s'] * 1e3:.0f} ms by binary search vs a scan of every move per G "
+        f"{lookup['scan_s_estimated']:.1f} s (estimated): {lookup['ratio']:.0f}x"
+    )
     return 0
 
 
