@@ -24,6 +24,13 @@ FloatArray = NDArray[np.float64]
 DISTANCE_LIMIT = 2_147_483_647
 
 
+def on_grid(values: ArrayLike, decimals: int) -> NDArray[np.bool_]:
+    """Where A or V values are multiples of the resolution 10^−``decimals`` (to 1e-6 of it)."""
+    scaled = np.asarray(values, dtype=float) * 10.0**decimals
+    result: NDArray[np.bool_] = np.abs(scaled - np.round(scaled)) < 1e-6
+    return result
+
+
 @dataclass(frozen=True)
 class IndexerConfig:
     """One indexer model for all six legs.
@@ -66,8 +73,7 @@ class IndexerConfig:
         )
         for name in ("max_velocity", "max_acceleration"):
             # A move at the limit is sent the limit itself: it must be a value A or V can carry.
-            scaled = getattr(self, name) * 10**self.decimals
-            if abs(scaled - round(scaled)) > 1e-6:
+            if not on_grid(getattr(self, name), self.decimals):
                 raise ConfigError(
                     f"indexer.{name} = {getattr(self, name)!r} must be a multiple of "
                     f"{self.resolution:g} (A and V carry {self.decimals} decimals)"

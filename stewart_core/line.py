@@ -10,6 +10,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from .config import check_bounds
 from .errors import ConfigError
 
@@ -53,3 +56,18 @@ class LineModel:
     def send_time(self, nbytes: int) -> float:
         """Line time a plan must allow for ``nbytes`` characters, the poll reserve included."""
         return nbytes * self.char_time / self.budget
+
+
+def line_free_times(ready: ArrayLike, cost: ArrayLike, free_at: float = 0.0) -> NDArray[np.float64]:
+    """When the line is free again after each of a run of commands sent in order.
+
+    c_k = max(c_{k−1}, r_k) + cost_k from c_{−1} = ``free_at``, with r_k the earliest a
+    command may start: a max-plus recursion, solved for every k at once as a running maximum
+    of prefix sums (a stream has over 100,000 commands).
+    """
+    ready, cost = np.asarray(ready, dtype=float), np.asarray(cost, dtype=float)
+    total = np.cumsum(cost)
+    free: NDArray[np.float64] = total + np.maximum(
+        free_at, np.maximum.accumulate(ready - (total - cost))
+    )
+    return free

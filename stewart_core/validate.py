@@ -23,18 +23,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from .errors import WorkspaceError
 from .geometry import PlatformGeometry
-from .indexer import DISTANCE_LIMIT
+from .indexer import DISTANCE_LIMIT, on_grid
 from .kinematics import check_limits
-from .line import LineModel
+from .line import LineModel, line_free_times
 from .motion import PresetProfile, whole_steps
 from .plan import IndexerMove, MoveTable, Plan
 from .simulate import MIN_RATE_HZ, Simulation, simulate
-
-FloatArray = NDArray[np.float64]
 
 #: Slack for comparing times and limits computed in floating point.
 TIME_EPS = 1e-9
@@ -58,23 +55,16 @@ def _refuse(
     return WorkspaceError(message, leg=leg, limit=limit, value=value, bound=bound, time=time)
 
 
-def _on_grid(value: float, decimals: int) -> bool:
-    scaled = value * 10**decimals
-    return bool(abs(scaled - round(scaled)) < 1e-6)
-
-
 def check_commands(plan: Plan, unit: str = "in") -> None:
     """Values every move sends: on the grid, in the indexer's ranges, within the limits."""
     ix = plan.indexer
     table = plan.moves
-    scale = 10.0**ix.decimals
     suspect = np.zeros(table.start.shape, dtype=bool)
     for values, (low, high), stop_ok in (
         (table.accel, ix.accel_range, False),
         (table.velocity, ix.velocity_range, True),
     ):
-        scaled = values * scale
-        suspect |= ~np.isfinite(values) | (np.abs(scaled - np.round(scaled)) >= 1e-6)
+        suspect |= ~np.isfinite(values) | ~on_grid(values, ix.decimals)
         outside = (values < low - VALUE_EPS) | (values > high + VALUE_EPS)
         if stop_ok:
             outside &= ~((values == 0.0) & ~table.preset)
@@ -100,7 +90,7 @@ def _check_move(plan: Plan, move: IndexerMove, unit: str) -> None:
         ("V", move.velocity, ix.velocity_range),
     ):
         stop = letter == "V" and move.mode == "MC" and value == 0.0
-        if not math.isfinite(value) or not _on_grid(value, ix.decimals):
+        if not math.isfinite(value) or not on_grid(value, ix.decimals):
             raise _refuse(
                 f"leg {move.leg}: {letter} {value!r} at t = {t:.2f} s is not on the indexer's "
                 f"{ix.resolution:g} grid",
@@ -276,19 +266,15 @@ def check_line(plan: Plan, line: LineModel) -> float:
     G goes exactly at its due time, so the line must be free then. Times count the reserve.
 
     While nothing is late the line's cursor follows c_k = max(c_{k−1}, r_k) + cost_k with r_k
-    the command's earliest start (``after``, or ``due`` for a G): a max-plus recursion, solved
-    as one running maximum. The first late command is refused.
+    the command's earliest start (``after``, or ``due`` for a G): :func:`line_free_times`.
+    The first late command is refused.
     """
     commands = plan.commands
     if not commands:
         return math.inf
-    per_char = line.char_time / line.budget
-    cost = commands.nbytes * per_char
+    cost = commands.nbytes * line.send_time(1)
     due, go = commands.due, commands.go
-    ready = np.where(go, due, commands.after)
-    total = np.cumsum(cost)
-    before = total - cost
-    cursor = np.maximum.accumulate(ready - before) + total
+    cursor = line_free_times(np.where(go, due, commands.after), cost)
     previous = np.concatenate([[0.0], cursor[:-1]])
     late = np.where(go, previous - due, cursor - due)
     bad = np.nonzero(late > TIME_EPS)[0]

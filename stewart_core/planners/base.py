@@ -24,7 +24,7 @@ from ..errors import ConfigError
 from ..geometry import PlatformGeometry
 from ..indexer import IndexerConfig, command, format_distance, format_number
 from ..kinematics import inverse_kinematics
-from ..line import LineModel
+from ..line import LineModel, line_free_times
 from ..paths import GripperPath, payload_poses
 from ..plan import (
     CommandStream,
@@ -208,7 +208,7 @@ class StreamBuilder:
         self.cursor = 0.0
         self.offset: float | None = None
         self._numbers: dict[float, str] = {}
-        self._per_char = line.char_time / line.budget
+        self._per_char = line.send_time(1)
 
     # -- set-ups --------------------------------------------------------------------------------
 
@@ -293,15 +293,18 @@ class StreamBuilder:
                 unit.steps = steps
         return texts
 
-    def _send(self, leg: int, text: str, after: float) -> None:
-        start = self.cursor if self.cursor > after else after
-        self._open[leg].append(len(self._text))
+    def _record(self, text: str, after: float, sent: float, due: float, go: bool) -> None:
+        """One command onto the stream, the line busy with it from ``sent``."""
         self._text.append(text)
         self._after.append(after)
-        self._sent_at.append(start)
-        self._due.append(math.nan)
-        self._is_go.append(False)
-        self.cursor = start + (len(text) + 1) * self._per_char
+        self._sent_at.append(sent)
+        self._due.append(due)
+        self._is_go.append(go)
+        self.cursor = max(self.cursor, sent) + (len(text) + 1) * self._per_char
+
+    def _send(self, leg: int, text: str, after: float) -> None:
+        self._open[leg].append(len(self._text))
+        self._record(text, after, self.cursor if self.cursor > after else after, math.nan, False)
 
     def _send_queued(self, legs: Sequence[int], deadline: float | None) -> None:
         """Send ``legs``' queued set-ups; first, others that fit before ``deadline``."""
@@ -361,12 +364,7 @@ class StreamBuilder:
                 for index in self._open[leg]:
                     dues[index] = due
                 self._open[leg] = []
-            self._text.append(text)
-            self._after.append(due)
-            self._sent_at.append(due)
-            self._due.append(due)
-            self._is_go.append(True)
-            self.cursor = max(self.cursor, due) + (len(text) + 1) * self._per_char
+            self._record(text, due, due, due, True)
             start = float(due + wire)
             for leg in started:
                 unit = self.units[leg]
@@ -485,11 +483,9 @@ class StreamBuilder:
         go[:, -1] = True
         is_go = go.ravel()[mask]
         due_sent = np.repeat(due, sends.sum(axis=1))
-        # Each command goes once the line is free and its ``after`` has come: the cursor
-        # c_k = max(c_k−1, after_k) + length_k, solved for all k at once with prefix sums.
+        # Each command goes once the line is free and its ``after`` has come.
         length = (np.fromiter(map(len, text), np.int64, len(text)) + 1) * self._per_char
-        total = np.cumsum(length)
-        free = total + np.maximum(self.cursor, np.maximum.accumulate(after_sent - (total - length)))
+        free = line_free_times(after_sent, length, self.cursor)
         before = np.concatenate([[self.cursor], free[:-1]])
         late = is_go & (before > due_sent + 1e-9)
         self._late.extend(
