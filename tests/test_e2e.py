@@ -404,11 +404,16 @@ def test_operator_session(served: Served, browser: Any) -> None:
     expect(spiral_row).to_have_attribute("data-state", "estopped", timeout=10_000)
     assert progress(page) < 100
 
-    # Motion stopped: the emulator's motors are at rest, and still where they stopped a second
-    # (of the emulator's own clock) later.
+    # Motion stopped: the emulator's motors are at rest (once K has crossed the emulated line),
+    # and still where they stopped a second (of the emulator's own clock) later.
     control = served.get("/api/status")["line"]["control"]
-    first = emulator_state(control)
-    assert all(u["velocity"] == 0 and not u["moving"] for u in first["units"]), first
+
+    def at_rest() -> dict[str, Any] | None:
+        state = emulator_state(control)
+        return None if any(u["moving"] for u in state["units"]) else state
+
+    first = wait_until(at_rest, 1.0, "the motors at rest")
+    assert all(u["velocity"] == 0 for u in first["units"]), first
     second = wait_until(
         lambda: (e := emulator_state(control))["time"] >= first["time"] + 1.0 and e,
         10.0,

@@ -143,10 +143,12 @@ def test_emergency_stop_during_continuous_run(rig: Rig) -> None:
     assert seen["done"]["outcome"] == "estopped"
     rig.worker.send({"op": "query"})
     assert rig.wait(lambda e: e["type"] == "state")["state"] == "estopped"
-    units = rig.emulator.request("state")["units"]
-    assert all(u["velocity"] == 0 for u in units)
+    units = rig.units_at_rest()
+    assert all(u["velocity"] == 0 and not u["moving"] for u in units), units
+    # One broadcast K stopped every leg at the same instant.
+    assert len({u["move"]["ended_at"] for u in units}) == 1, units
     positions = [u["steps"] for u in units]
-    time.sleep(0.2)  # nothing moves afterwards (0.2 s wall = 2 s machine time)
+    time.sleep(0.2)  # nothing moves afterwards (0.2 s wall = 0.6 s machine time)
     assert [u["steps"] for u in rig.emulator.request("state")["units"]] == positions
 
 

@@ -97,6 +97,19 @@ class Rig:
     def machine_seconds(self, wall: float) -> float:
         return wall * self.time_scale
 
+    def units_at_rest(self, machine_timeout: float = 0.5) -> list[dict[str, Any]]:
+        """The emulator's units once none moves, polled for at most ``machine_timeout``.
+
+        A stop the worker has written still has the characters handed to the port before it
+        to cross the emulated line, so the units take it a few character times later.
+        """
+        deadline = time.monotonic() + machine_timeout / self.time_scale
+        while True:
+            units: list[dict[str, Any]] = self.emulator.request("state")["units"]
+            if not any(u["moving"] for u in units) or time.monotonic() > deadline:
+                return units
+            time.sleep(0.001)
+
 
 def manual_summary(
     duration: float,
