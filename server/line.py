@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import queue
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -19,6 +20,8 @@ from typing import NamedTuple
 import serial
 
 DELIMITERS = (0x20, 0x0D)
+#: Longest the reader waits for input before it looks at whether the line is closing.
+READ_WAIT_S = 0.005
 
 #: Reasons a fault can carry (docs/worker.md).
 ECHO_MISMATCH = "echo_mismatch"
@@ -138,6 +141,9 @@ class Line:
         self._on_log = on_log
         self._serial: serial.Serial | None = None
         self._lock = threading.Lock()
+        # Held while characters are read and taken, so a late verdict can read what is waiting
+        # without reordering it against the reader thread.
+        self._rx_lock = threading.Lock()
         self._expected: collections.deque[tuple[int, float]] = collections.deque()
         self._replies: queue.Queue[Reply] = queue.Queue()
         self._reply_buffer = bytearray()
@@ -159,7 +165,7 @@ class Line:
                 bytesize=serial.EIGHTBITS,
                 parity=serial.PARITY_NONE,
                 stopbits=serial.STOPBITS_ONE,
-                timeout=0.005,
+                timeout=READ_WAIT_S,
                 write_timeout=1.0,
                 xonxoff=False,
                 rtscts=False,
@@ -271,14 +277,43 @@ class Line:
             if port is None:
                 return
             try:
-                waiting = port.in_waiting
-                data = port.read(waiting or 1)
-            except (serial.SerialException, OSError, TypeError) as exc:
+                # Wait outside the lock, so a verdict that takes what is waiting never waits
+                # on this thread's wait.
+                if not select.select([port.fileno()], [], [], READ_WAIT_S)[0]:
+                    continue
+            except (serial.SerialException, OSError, TypeError, ValueError) as exc:
                 if not self._closing.is_set():
                     self._fail(LinkError(PORT_VANISHED, f"{self.port_name} vanished: {exc}"))
                 return
-            if data:
-                self._receive(data)
+            with self._rx_lock:
+                try:
+                    # Nothing waiting once readable: taken by a verdict, or the port hung up
+                    # (then the read raises).
+                    data = port.read(port.in_waiting or 1)
+                except (serial.SerialException, OSError, TypeError) as exc:
+                    if not self._closing.is_set():
+                        self._fail(LinkError(PORT_VANISHED, f"{self.port_name} vanished: {exc}"))
+                    return
+                if data:
+                    self._receive(data)
+
+    def _take_waiting(self) -> None:
+        """Take what the port already holds, before a timeout is declared.
+
+        On a loaded host the reader thread can go unscheduled for longer than a timeout while
+        the echo or reply sits in the port: the chain answered in time, this process had not
+        read it yet.
+        """
+        port = self._serial
+        if port is None:
+            return
+        with self._rx_lock:
+            try:
+                waiting = port.in_waiting
+                if waiting:
+                    self._receive(port.read(waiting))
+            except (serial.SerialException, OSError, TypeError):
+                return  # the reader thread reports a vanished port
 
     def _receive(self, data: bytes) -> None:
         now = time.monotonic()
@@ -320,18 +355,19 @@ class Line:
 
     def check(self) -> None:
         """Raise the line's standing fault, if any (echo mismatch or timeout, port gone)."""
-        if self._error is None and self._expected:
-            oldest = self._expected[0][1]
-            # The echo must be back within the character's own time plus the allowance.
-            if time.monotonic() - oldest > self.echo_timeout + 4 * self.char_time:
-                with self._lock:
-                    if self._expected and self._error is None:
-                        self._error = LinkError(
-                            ECHO_TIMEOUT,
-                            f"no echo for {chr(self._expected[0][0])!r} within "
-                            f"{self.echo_timeout * self.time_scale * 1000:.0f} ms",
-                        )
-                        self.stats.faults += 1
+        # The echo must be back within the character's own time plus the allowance.
+        limit = self.echo_timeout + 4 * self.char_time
+        if self._error is None and self.oldest_echo_age() > limit:
+            self._take_waiting()
+            with self._lock:
+                late = bool(self._expected) and time.monotonic() - self._expected[0][1] > limit
+                if late and self._error is None:
+                    self._error = LinkError(
+                        ECHO_TIMEOUT,
+                        f"no echo for {chr(self._expected[0][0])!r} within "
+                        f"{self.echo_timeout * self.time_scale * 1000:.0f} ms",
+                    )
+                    self.stats.faults += 1
         if self._error is not None:
             raise self._error
 
@@ -367,7 +403,9 @@ class Line:
         while self._expected:
             self.check()
             if time.monotonic() > deadline:
-                raise LinkError(ECHO_TIMEOUT, "echo did not come back in time")
+                self._take_waiting()
+                if self._expected:
+                    raise LinkError(ECHO_TIMEOUT, "echo did not come back in time")
             time.sleep(0.0005)
 
     def next_reply(self, timeout: float) -> Reply | None:
@@ -379,13 +417,19 @@ class Line:
                 return self._replies.get(timeout=min(max(deadline - time.monotonic(), 0), 0.01))
             except queue.Empty:
                 if time.monotonic() >= deadline:
-                    return None
+                    return self.take_reply()
 
     def poll_reply(self) -> Reply | None:
         try:
             return self._replies.get_nowait()
         except queue.Empty:
             return None
+
+    def take_reply(self) -> Reply | None:
+        """The next reply, counting what the port holds but was not read yet: the last look
+        before a reply is declared late."""
+        self._take_waiting()
+        return self.poll_reply()
 
     def drain_replies(self) -> None:
         while self.poll_reply() is not None:

@@ -823,16 +823,18 @@ class Worker:
         reply = line.next_reply(self.wall(self.reply_timeout) + 0.05) if wait else line.poll_reply()
         if reply is None:
             age = time.monotonic() - (ctx.t0 + self.wall(latch))
-            if wait or age > self.wall(self.reply_timeout) + 0.02:
-                if line.oldest_echo_age() > 4 * line.char_time + 0.01:
-                    # Our own characters are not coming back either: the chain is broken.
-                    raise LinkError(ECHO_TIMEOUT, f"no echo and no answer from unit {unit}")
-                raise Fault(
-                    REPLY_TIMEOUT,
-                    f"unit {unit} did not answer W3 within {self.reply_timeout * 1000:.0f} ms",
-                    unit,
-                )
-            return
+            if not wait and age <= self.wall(self.reply_timeout) + 0.02:
+                return
+            reply = line.take_reply()
+        if reply is None:
+            if line.oldest_echo_age() > 4 * line.char_time + 0.01:
+                # Our own characters are not coming back either: the chain is broken.
+                raise LinkError(ECHO_TIMEOUT, f"no echo and no answer from unit {unit}")
+            raise Fault(
+                REPLY_TIMEOUT,
+                f"unit {unit} did not answer W3 within {self.reply_timeout * 1000:.0f} ms",
+                unit,
+            )
         ctx.outstanding = None
         if not W3_REPLY.fullmatch(reply.text):
             # Characters were lost or changed on the way back: the line is not to be trusted.
