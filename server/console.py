@@ -518,6 +518,9 @@ class Console:
             if worker.alive:
                 worker.terminate()
                 worker.join(timeout)
+            # Its last words, which the stopped event thread did not read: the K it sent, what
+            # it measured at the run's end.
+            self._drain(worker, timeout=0.0)
         with self._lock:
             if self._run is not None:
                 # The run was cut short by our own shutdown: the next start would say the same.
@@ -1090,8 +1093,9 @@ class Console:
         expected = event.get("expected_steps")
         with self._lock:
             run = self._run
-            if run is None or run.run_id != run_id:
-                # Already ended (estop, fault): keep what the worker measured at the end.
+            if run is None or run.run_id != run_id or self._closing.is_set():
+                # Already ended (estop, fault), or ending with the console, which says why:
+                # keep what the worker measured at the end.
                 if final is not None or expected is not None:
                     self.store.update_run(run_id, final_steps=final, expected_steps=expected)
                 return

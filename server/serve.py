@@ -296,12 +296,21 @@ def cmd_serve(args: argparse.Namespace) -> int:
             timeout_graceful_shutdown=5,
         )
     )
+    # Once shut down, uvicorn raises the signal that stopped it again. SIGINT then ends in
+    # KeyboardInterrupt; SIGTERM's default action would kill this process on the spot, before
+    # the emulator is stopped, the store closed and the worker's queue released.
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         server.run(sockets=[sock])
     finally:
+        signal.signal(signal.SIGTERM, previous)
         backend.close()
         store.close()
     return 0
+
+
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)
 
 
 def _scale(text: str) -> float:

@@ -1,10 +1,12 @@
 """Kill -9 the server mid-run: after a restart on the same database the run is ``interrupted``
-and its samples are there; nothing the killed server started is left running."""
+and its samples are there; nothing the killed server started is left running. SIGTERM mid-run:
+K first, the run ``interrupted``, and a clean exit."""
 
 from __future__ import annotations
 
 import csv
 import io
+import signal
 import time
 from pathlib import Path
 
@@ -64,3 +66,57 @@ def test_a_run_cut_off_by_a_kill_is_interrupted_with_its_samples(tmp_path: Path)
     assert after["errors"]["samples"] > 0
     assert status["run"] is None and status["homed"] is False
     assert f"run {run['id']} interrupted by a console restart" in faults
+
+
+def test_sigterm_mid_run_stops_the_legs_keeps_the_run_and_exits_cleanly(tmp_path: Path) -> None:
+    db = tmp_path / "console.sqlite3"
+    (tmp_path / "first").mkdir()
+    (tmp_path / "second").mkdir()
+    first = ServerProcess(tmp_path / "first", db=db, time_scale=5.0).start()
+    try:
+        first.homed()
+        with first.client(timeout=60) as c:
+            plan = c.post("/api/plans", json={"case": "spiral"}).json()
+        with first.events() as ws:
+            ws.recv(timeout=10)
+            with first.client() as c:
+                run = c.post(f"/api/plans/{plan['id']}/execute").json()
+            for message in iter_events(ws, time.monotonic() + 60):
+                if message["type"] == "progress" and message["progress"] > 0.05:
+                    break
+            else:
+                pytest.fail("the run never got under way")
+        children = set(first.children)
+        assert first.process is not None and len(children) == 2  # the worker and the emulator
+        first.process.send_signal(signal.SIGTERM)
+        code = first.process.wait(30)
+        left = [pid for pid in children if pid_alive(pid)]
+    finally:
+        first.stop()
+    # A normal exit with the signal's status: the emulator stopped, the store closed (its
+    # write-ahead log checkpointed away) and multiprocessing cleaned up on the way out.
+    assert code == 128 + signal.SIGTERM
+    assert left == []
+    assert not db.with_name(db.name + "-wal").exists()
+    stderr = first.stderr_text()
+    assert "Traceback" not in stderr and "leaked" not in stderr, stderr
+
+    second = ServerProcess(tmp_path / "second", db=db).start()
+    try:
+        with second.client() as c:
+            after = c.get(f"/api/runs/{run['id']}").json()
+            lines = c.get("/api/log", params={"run_id": run["id"], "limit": 10_000}).json()
+            actions = c.get("/api/log", params={"kind": "action"}).json()
+    finally:
+        second.stop()
+    assert after["state"] == "interrupted"
+    assert after["fault"]["reason"] == "interrupted"
+    assert 0.0 < after["progress"] < 1.0
+    assert after["expected_steps"] is not None  # the worker's account of the run, kept
+    # The legs were stopped by K before the worker closed the port.
+    sent = [line["text"] for line in lines if line["kind"] == "tx"]
+    assert "K" in sent[-8:], sent[-8:]
+    assert [line["text"] for line in lines if line["kind"] == "action"][-1] == (
+        f"run {run['id']} interrupted"
+    )
+    assert "K on the line" in [line["text"] for line in actions]
