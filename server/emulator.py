@@ -292,6 +292,8 @@ class EmulatorOptions:
     baud: int = 9600
     time_scale: float = 1.0
     start_lengths: tuple[float, ...] | None = None
+    # A pipe's read end: its end of file means the process that started us is gone.
+    lifeline: int | None = None
 
 
 def _number(request: dict[str, Any], name: str, low: float, high: float) -> float:
@@ -341,6 +343,9 @@ class Emulator:
         signal.set_wakeup_fd(self._wake_w.fileno())
         for sig in (signal.SIGTERM, signal.SIGINT):
             self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        if self.options.lifeline is not None:
+            os.set_blocking(self.options.lifeline, False)
+            self.selector.register(self.options.lifeline, selectors.EVENT_READ, self._on_lifeline)
         pty = self._install_pty()
         self.control = ControlServer(self.options.control, self.selector, self.handle_request)
         return {
@@ -366,6 +371,18 @@ class Emulator:
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self._stop = True
+
+    def _on_lifeline(self, mask: int) -> None:
+        assert self.options.lifeline is not None
+        try:
+            ended = not os.read(self.options.lifeline, 512)
+        except BlockingIOError:
+            return
+        except OSError:
+            ended = True
+        if ended:
+            self.selector.unregister(self.options.lifeline)
+            self._stop = True
 
     def _drain_wakeup(self, mask: int) -> None:
         with contextlib.suppress(BlockingIOError):
@@ -585,6 +602,15 @@ def _baud(text: str) -> int:
     return int(text)
 
 
+def _descriptor(text: str) -> int:
+    try:
+        fd = int(text)
+        os.fstat(fd)
+    except (ValueError, OSError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not an open file descriptor") from None
+    return fd
+
+
 def add_emulator_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--link", required=True, metavar="PATH", help="symlink to the pty slave")
     parser.add_argument(
@@ -604,6 +630,12 @@ def add_emulator_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="L",
         help="leg lengths at power-up (default: the home pose's)",
     )
+    parser.add_argument(
+        "--lifeline",
+        type=_descriptor,
+        metavar="FD",
+        help="an inherited pipe's read end: exit when it closes (its writer is gone)",
+    )
     parser.set_defaults(func=cmd_emulator)
 
 
@@ -620,6 +652,7 @@ def options_from_args(args: argparse.Namespace) -> EmulatorOptions:
         baud=config.serial.baud if args.baud is None else args.baud,
         time_scale=args.time_scale,
         start_lengths=None if args.start_lengths is None else tuple(args.start_lengths),
+        lifeline=args.lifeline,
     )
 
 

@@ -42,30 +42,12 @@ def default_db_path() -> Path:
     return Path(base) / "stewart" / "console.sqlite3"
 
 
-def _pdeathsig() -> Any:
-    """A pre-exec hook asking Linux to SIGTERM the child when this process dies (even by -9),
-    so a killed console never leaves an emulator behind. None elsewhere."""
-    if not sys.platform.startswith("linux"):
-        return None
-    import ctypes
-
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-    pr_set_pdeathsig = 1
-
-    def hook() -> None:
-        prctl(pr_set_pdeathsig, signal.SIGTERM, 0, 0, 0)
-
-    return hook
-
-
 class LineBackend:
     """Starts serial workers on the line; with no port, first an emulator on a pty.
 
     The emulator is restarted when it has died or when the configuration it models (geometry,
-    indexer, baud) changed.
+    indexer, baud) changed. It holds the read end of a pipe whose write end only this process
+    has: however this process ends (even by SIGKILL), the emulator sees the pipe close and exits.
     """
 
     def __init__(
@@ -82,6 +64,7 @@ class LineBackend:
         self.emulator_args = emulator_args or []
         self._emulator: subprocess.Popen[str] | None = None
         self._emulator_config: str | None = None
+        self._lifeline: int | None = None  # the pipe's write end
         self.link: str | None = None
         self.control: str | None = None
 
@@ -138,13 +121,19 @@ class LineBackend:
             repr(self.time_scale),
             *self.emulator_args,
         ]
-        process = subprocess.Popen(
-            command,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            text=True,
-            preexec_fn=_pdeathsig(),  # the hook only calls prctl
-        )
+        # Both ends are close-on-exec: only the emulator inherits the read end, only this
+        # process holds the write end.
+        lifeline_read, self._lifeline = os.pipe()
+        try:
+            process = subprocess.Popen(
+                [*command, "--lifeline", str(lifeline_read)],
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                text=True,
+                pass_fds=(lifeline_read,),
+            )
+        finally:
+            os.close(lifeline_read)
         ready = _read_ready_line(process, EMULATOR_START_TIMEOUT_S)
         self._emulator = process
         self._emulator_config = toml
@@ -155,6 +144,9 @@ class LineBackend:
 
     def _stop_emulator(self) -> None:
         process, self._emulator = self._emulator, None
+        lifeline, self._lifeline = self._lifeline, None
+        if lifeline is not None:
+            os.close(lifeline)
         if process is None:
             return
         if process.poll() is None:

@@ -105,13 +105,52 @@ def test_cli_entry_ready_line_and_clean_exit(spawn_emulator: Spawn) -> None:
 
 def test_bad_arguments_exit_2(tmp_path: Path) -> None:
     module = [sys.executable, "-m", "server.emulator", "--link", str(tmp_path / "tty")]
-    for extra in (["--time-scale", "0"], ["--baud", "1234"], ["--start-lengths", *["40"] * 6]):
+    bad = (
+        ["--time-scale", "0"],
+        ["--baud", "1234"],
+        ["--start-lengths", *["40"] * 6],
+        ["--lifeline", "987"],
+    )
+    for extra in bad:
         result = subprocess.run(
             [*module, *extra], capture_output=True, text=True, timeout=20, check=False
         )
         assert result.returncode == 2, (extra, result.stderr)
         assert result.stderr.strip()
     assert not os.path.lexists(tmp_path / "tty")
+
+
+def test_the_emulator_exits_when_its_lifeline_closes(tmp_path: Path) -> None:
+    """However the process that started it ends, its end of the pipe closes with it."""
+    link = tmp_path / "tty"
+    read_end, write_end = os.pipe()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "server.emulator", "--link", str(link), "--lifeline", str(read_end)],
+        pass_fds=(read_end,),
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    os.close(read_end)
+    try:
+        assert process.stdout is not None
+        assert json.loads(process.stdout.readline())["pid"] == process.pid
+        os.write(write_end, b"x")  # what comes down the pipe is not its end
+        assert wait_for(lambda: os.path.lexists(link), what="the link")
+        with pytest.raises(subprocess.TimeoutExpired):
+            process.wait(0.3)
+        os.close(write_end)
+        write_end = -1
+        assert process.wait(10) == 0
+        assert not os.path.lexists(link)
+    finally:
+        if write_end >= 0:
+            os.close(write_end)
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+        if process.stdout is not None:
+            process.stdout.close()
 
 
 def test_host_may_close_and_reopen_and_idle_costs_no_cpu(emulator: Emulator) -> None:
