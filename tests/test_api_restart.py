@@ -8,7 +8,9 @@ import csv
 import io
 import signal
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from api_harness import ServerProcess, iter_events, pid_alive
@@ -16,31 +18,43 @@ from api_harness import ServerProcess, iter_events, pid_alive
 pytestmark = pytest.mark.integration
 
 
+def run_spiral_until(
+    server: ServerProcess, under_way: Callable[[dict[str, Any], dict[str, Any]], bool]
+) -> dict[str, Any]:
+    """Home, plan the report's spiral and execute it; follow the events until
+    ``under_way(message, run)``. The run must still be running then."""
+    server.homed()
+    with server.client(timeout=60) as c:
+        plan = c.post("/api/plans", json={"case": "spiral"}).json()
+    with server.events() as ws:
+        ws.recv(timeout=10)
+        with server.client() as c:
+            run: dict[str, Any] = c.post(f"/api/plans/{plan['id']}/execute").json()
+        for message in iter_events(ws, time.monotonic() + 60):
+            if message["type"] == "run" and message["run"]["state"] != "running":
+                pytest.fail(f"the run ended too soon: {message['run']}")
+            if under_way(message, run):
+                return run
+    pytest.fail("the run never got under way")
+
+
 def test_a_run_cut_off_by_a_kill_is_interrupted_with_its_samples(tmp_path: Path) -> None:
     db = tmp_path / "console.sqlite3"
     (tmp_path / "first").mkdir()
     (tmp_path / "second").mkdir()
     first = ServerProcess(tmp_path / "first", db=db, time_scale=5.0).start()
+    stored = 0
+
+    def samples_stored(message: dict[str, Any], run: dict[str, Any]) -> bool:
+        nonlocal stored
+        if message["type"] != "sample":
+            return False
+        with first.client() as c:
+            stored = c.get(f"/api/runs/{run['id']}").json()["sample_count"]
+        return stored >= 3
+
     try:
-        first.homed()
-        with first.client(timeout=60) as c:
-            plan = c.post("/api/plans", json={"case": "spiral"}).json()
-        with first.events() as ws:
-            ws.recv(timeout=10)
-            with first.client() as c:
-                run = c.post(f"/api/plans/{plan['id']}/execute").json()
-            stored = 0
-            deadline = time.monotonic() + 60
-            for message in iter_events(ws, deadline):
-                if message["type"] == "run" and message["run"]["state"] != "running":
-                    pytest.fail(f"the run ended before the kill: {message['run']}")
-                if message["type"] != "sample":
-                    continue
-                with first.client() as c:
-                    stored = c.get(f"/api/runs/{run['id']}").json()["sample_count"]
-                if stored >= 3:
-                    break
-        assert stored >= 3, "the run never stored samples"
+        run = run_spiral_until(first, samples_stored)
         children = set(first.children)
         first.kill()
     finally:
@@ -57,7 +71,7 @@ def test_a_run_cut_off_by_a_kill_is_interrupted_with_its_samples(tmp_path: Path)
             faults = [line["text"] for line in c.get("/api/log", params={"kind": "fault"}).json()]
     finally:
         second.stop()
-    assert after["state"] == "interrupted"
+    assert after["state"] == "interrupted", after["fault"]
     assert after["fault"]["reason"] == "interrupted"
     assert after["sample_count"] >= stored
     assert len(after["samples"]["t"]) == after["sample_count"]
@@ -74,18 +88,9 @@ def test_sigterm_mid_run_stops_the_legs_keeps_the_run_and_exits_cleanly(tmp_path
     (tmp_path / "second").mkdir()
     first = ServerProcess(tmp_path / "first", db=db, time_scale=5.0).start()
     try:
-        first.homed()
-        with first.client(timeout=60) as c:
-            plan = c.post("/api/plans", json={"case": "spiral"}).json()
-        with first.events() as ws:
-            ws.recv(timeout=10)
-            with first.client() as c:
-                run = c.post(f"/api/plans/{plan['id']}/execute").json()
-            for message in iter_events(ws, time.monotonic() + 60):
-                if message["type"] == "progress" and message["progress"] > 0.05:
-                    break
-            else:
-                pytest.fail("the run never got under way")
+        run = run_spiral_until(
+            first, lambda message, run: message["type"] == "progress" and message["progress"] > 0.05
+        )
         children = set(first.children)
         assert first.process is not None and len(children) == 2  # the worker and the emulator
         first.process.send_signal(signal.SIGTERM)
@@ -109,7 +114,7 @@ def test_sigterm_mid_run_stops_the_legs_keeps_the_run_and_exits_cleanly(tmp_path
             actions = c.get("/api/log", params={"kind": "action"}).json()
     finally:
         second.stop()
-    assert after["state"] == "interrupted"
+    assert after["state"] == "interrupted", after["fault"]
     assert after["fault"]["reason"] == "interrupted"
     assert 0.0 < after["progress"] < 1.0
     assert after["expected_steps"] is not None  # the worker's account of the run, kept
