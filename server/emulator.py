@@ -292,7 +292,7 @@ class EmulatorOptions:
     baud: int = 9600
     time_scale: float = 1.0
     start_lengths: tuple[float, ...] | None = None
-    # A pipe's read end: its end of file means the process that started us is gone.
+    # A pipe's read end: its end of file means the process that started the emulator is gone.
     lifeline: int | None = None
 
 
