@@ -48,10 +48,21 @@ def stall_reader(line: Line) -> None:
     assert not reader.is_alive()
 
 
+def answered_then_overdue(line: Line, nbytes: int) -> None:
+    """Wait (bounded) until ``nbytes`` have come back into the port, unread, and the oldest
+    character sent is past its echo timeout."""
+    port = line._serial
+    assert port is not None
+    deadline = time.monotonic() + 5.0
+    while port.in_waiting < nbytes or line.oldest_echo_age() <= 2 * ECHO_TIMEOUT_S:
+        assert time.monotonic() < deadline, (port.in_waiting, line.oldest_echo_age())
+        time.sleep(0.005)
+
+
 def test_an_echo_waiting_unread_in_the_port_is_not_late(rig: Rig) -> None:
     stall_reader(rig.line)
     rig.line.send("1A10")
-    time.sleep(3 * ECHO_TIMEOUT_S)  # the echo is in the port long before this
+    answered_then_overdue(rig.line, len("1A10 "))
     rig.line.check()  # takes the waiting echo instead of declaring it missing
     assert rig.line.error is None and rig.line.oldest_echo_age() == 0.0
     rig.line.wait_echo(time.monotonic())
@@ -60,7 +71,7 @@ def test_an_echo_waiting_unread_in_the_port_is_not_late(rig: Rig) -> None:
 def test_a_reply_waiting_unread_in_the_port_is_not_late(rig: Rig) -> None:
     stall_reader(rig.line)
     rig.line.send("1R")
-    time.sleep(3 * ECHO_TIMEOUT_S)
+    answered_then_overdue(rig.line, len("1R *R\r"))
     reply = rig.line.next_reply(0.0)
     assert reply is not None and reply.text == "R"
     assert rig.line.take_reply() is None
