@@ -227,8 +227,17 @@ def lower_browser_priority(server_pid: int) -> None:
     at equal priority it starves the serial worker's real-time loop. Touched: every process
     descending from this one (Playwright's driver and the browser's processes, whatever they
     call themselves) but the server's own tree; every thread of each, as Linux nices threads
-    one by one.
+    one by one. Playwright starts the browser in a session of its own, which the kernel
+    schedules as a group of its own (autogroup) against ours whatever its threads' nice values:
+    such a group is niced as a whole.
     """
+
+    def autogroup(pid: int | str) -> str | None:
+        with contextlib.suppress(OSError):
+            return Path(f"/proc/{pid}/autogroup").read_text().split()[0]
+        return None
+
+    ours = autogroup("self")
     parents: dict[int, int] = {}
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
@@ -246,6 +255,10 @@ def lower_browser_priority(server_pid: int) -> None:
         for task in Path(f"/proc/{pid}/task").glob("[0-9]*"):
             with contextlib.suppress(OSError):
                 os.setpriority(os.PRIO_PROCESS, int(task.name), 19)
+        group = autogroup(pid)
+        if group is not None and group != ours:  # never ours: that would nice the console too
+            with contextlib.suppress(OSError):
+                Path(f"/proc/{pid}/autogroup").write_text("19")
 
 
 def emulator_state(control: str) -> dict[str, Any]:
