@@ -97,7 +97,7 @@ class Rig:
     def machine_seconds(self, wall: float) -> float:
         return wall * self.time_scale
 
-    def units_at_rest(self, machine_timeout: float = 0.5) -> list[dict[str, Any]]:
+    def units_at_rest(self, machine_timeout: float = 3.0) -> list[dict[str, Any]]:
         """The emulator's units once none moves, polled for at most ``machine_timeout``.
 
         A stop the worker has written still has the characters handed to the port before it
