@@ -233,8 +233,8 @@ def lower_browser_priority(server_pid: int) -> None:
     """
 
     def autogroup(pid: int | str) -> str | None:
-        """The process's scheduling group, or None where none is in effect: the file is then
-        empty (a task in a CPU cgroup of its own, as in a container) or absent."""
+        """The process's scheduling group, or None for the kernel's root group (its file is
+        empty: a process still in init's session) or where there is no such file."""
         with contextlib.suppress(OSError):
             fields = Path(f"/proc/{pid}/autogroup").read_text().split()
             return fields[0] if fields else None
@@ -259,8 +259,7 @@ def lower_browser_priority(server_pid: int) -> None:
             with contextlib.suppress(OSError):
                 os.setpriority(os.PRIO_PROCESS, int(task.name), 19)
         group = autogroup(pid)
-        # Never ours: that would nice the console too.
-        if group is not None and ours is not None and group != ours:
+        if group is not None and group != ours:  # never ours: that would nice the console too
             with contextlib.suppress(OSError):
                 Path(f"/proc/{pid}/autogroup").write_text("19")
 
