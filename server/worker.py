@@ -821,9 +821,9 @@ class Worker:
         unit, latch, origins, shift = ctx.outstanding
         reply: Reply | None
         reply = line.next_reply(self.wall(self.reply_timeout) + 0.05) if wait else line.poll_reply()
-        if reply is None:
+        if reply is None and not wait:  # (next_reply has already taken what was waiting)
             age = time.monotonic() - (ctx.t0 + self.wall(latch))
-            if not wait and age <= self.wall(self.reply_timeout) + 0.02:
+            if age <= self.wall(self.reply_timeout) + 0.02:
                 return
             reply = line.take_reply()
         if reply is None:
